@@ -1,0 +1,10 @@
+# The paper's protocol scaled by 1/5: for a workstation (hours, not days).
+defaults:
+  - budget_schema
+name: short
+total_steps: 200000
+start_steps: 2000
+eval_every: 2000
+eval_episodes: 10
+final_window: 20000
+checkpoint_every: 10000

@@ -1,0 +1,29 @@
+# The run's top-level knobs. Compose: python launch.py algo=cal env=ant_nav beta=0.01 seed=3 budget=short
+defaults:
+  - schema
+  - algo: darc
+  - env: nav2d_v1
+  - budget: demo
+  - optional algo_env: ${algo}_${env}
+  - _self_
+
+beta: 0.001        # weight of the RDR term; 0 = the base algorithm, untouched
+n_actors: null     # null = the algorithm's default (2 for double-actor methods, 1 for TD3/SAC)
+seed: 0
+device: auto       # auto (cuda if available), cpu, cuda, cuda:N
+threads: null      # torch intra-op threads; null = torch's default
+sweep: default     # names the directory runs/<sweep>/ that groups a sweep's runs
+run_root: runs
+progress: true     # progress bar on stderr
+
+hydra:
+  job:
+    chdir: false
+  # Hydra writes its .hydra files here first; the run moves them to .hydra only once it has checked that
+  # the directory holds no other experiment, so a refused rerun never overwrites a record.
+  output_subdir: .hydra_pending
+  run:
+    dir: ${run_root}/${sweep}/${rdr_run_path:${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed}}
+  sweep:
+    dir: ${run_root}/${sweep}
+    subdir: ${rdr_run_path:${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed}}

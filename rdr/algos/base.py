@@ -1,0 +1,275 @@
+"""The shared base of every algorithm: what the training loop calls, and the TD3-family update.
+
+`Agent` is the loop's whole view of an algorithm (act, update, on_episode_end, eval_act, state).
+`ActorCritic` holds actor and critic ensembles, their targets and optimisers, and one update schedule;
+an algorithm overrides only the hooks its paper changes:
+
+- `select`: which of the N actors' actions is taken (acting and evaluation);
+- `combine`: how per-actor next-state values become the bootstrap value (the critic target);
+- `critic_loss`, `policy_loss`: the losses, per critic and per actor.
+
+Two layouts cover the double-actor family. *Shared* (TD3): one minibatch, two critics, the actors use
+critic 0. *Paired* (DARC, TDDR, ...): actor i, critic i and minibatch i form pair i, and the N minibatches
+are drawn as one [N, B] index tensor and updated as one batched step.
+"""
+
+from __future__ import annotations
+
+import copy
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from rdr.buffer import Batch, ReplayBuffer
+from rdr.config import AlgoConfig
+from rdr.nets import ActorEnsemble, CriticEnsemble, soft_update
+from rdr.regularizer import distinguishability, diversity_metrics
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    obs_dim: int
+    act_dim: int
+    max_action: np.ndarray  # per-dimension bound of a symmetric Box
+
+
+REGISTRY: dict[str, type[Agent]] = {}
+
+
+class Agent(ABC):
+    """What the training loop sees of an algorithm."""
+
+    name: ClassVar[str]
+    config_class: ClassVar[type[AlgoConfig]]
+    min_actors: ClassVar[int] = 1
+    max_actors: ClassVar[int | None] = 1
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if "name" in cls.__dict__:  # concrete algorithms name themselves; shared bases do not
+            if cls.name in REGISTRY:
+                raise RuntimeError(f"two algorithms are named {cls.name!r}")
+            REGISTRY[cls.name] = cls
+
+    def __init__(self, spec: EnvSpec, cfg: AlgoConfig, n_actors: int, beta: float, device: torch.device,
+                 seed: int) -> None:
+        self.check_actor_count(n_actors)
+        self.spec, self.cfg, self.n_actors, self.beta, self.device = spec, cfg, n_actors, beta, device
+        self.max_action = torch.as_tensor(spec.max_action, dtype=torch.float32, device=device)
+        self.rng = np.random.default_rng(seed)  # exploration noise; torch's global RNG drives the rest
+
+    @classmethod
+    def accepted_actors(cls) -> str:
+        if cls.max_actors == cls.min_actors:
+            return f"exactly {cls.min_actors}"
+        return f"{cls.min_actors} or more" if cls.max_actors is None else f"{cls.min_actors} to {cls.max_actors}"
+
+    @classmethod
+    def check_actor_count(cls, n_actors: int) -> None:
+        if n_actors < cls.min_actors or (cls.max_actors is not None and n_actors > cls.max_actors):
+            raise ValueError(f"n_actors={n_actors}: {cls.name} takes {cls.accepted_actors()} actors")
+
+    @abstractmethod
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """The behaviour action (explore=True) or the evaluation action (explore=False)."""
+
+    def eval_act(self, obs: np.ndarray) -> np.ndarray:
+        return self.act(obs, explore=False)
+
+    @abstractmethod
+    def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:
+        """One train() call of the reference, after each env step past the random start steps."""
+
+    def on_episode_end(self, episode_return: float) -> None:
+        """Hook for methods that switch actors per episode or evaluate a population."""
+
+    @abstractmethod
+    def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """Every actor's deterministic action [N, B, A] and representation phi [N, B, D]."""
+
+    def diversity(self, obs: Tensor) -> dict[str, float]:
+        with torch.no_grad():
+            return diversity_metrics(*self.actor_outputs(obs))
+
+    @abstractmethod
+    def state_dict(self) -> dict: ...
+
+    @abstractmethod
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+class ActorCritic(Agent):
+    """Deterministic actors with twin or paired critics: TD3 and the double-actor methods."""
+
+    paired: ClassVar[bool] = False
+    uses_actor_target: ClassVar[bool] = True
+
+    def __init__(self, spec: EnvSpec, cfg: AlgoConfig, n_actors: int, beta: float, device: torch.device,
+                 seed: int) -> None:
+        super().__init__(spec, cfg, n_actors, beta, device, seed)
+        self.n_critics = n_actors if self.paired else 2
+        self.n_batches = n_actors if self.paired else 1
+        self.actors = self.build_actors().to(device)
+        self.critics = CriticEnsemble(self.n_critics, spec.obs_dim, spec.act_dim, cfg.hidden).to(device)
+        self.actor_target = copy.deepcopy(self.actors) if self.uses_actor_target else None
+        self.critic_target = copy.deepcopy(self.critics)
+        for net in (self.actor_target, self.critic_target):
+            if net is not None:
+                net.requires_grad_(False)
+        # Adam is elementwise, so one Adam over stacked parameters is N independent Adams.
+        self.actor_opt = torch.optim.Adam(self.actors.parameters(), lr=cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr)
+        self.actor_params = list(self.actors.parameters())
+        self.updates = 0
+        # Which minibatch each critic and each actor trains on, and which critic scores each actor.
+        own = torch.arange(n_actors, device=device)
+        zeros = torch.zeros(n_actors, dtype=torch.long, device=device)
+        self.critic_batch = own if self.paired else torch.zeros(2, dtype=torch.long, device=device)
+        self.actor_batch = own if self.paired else zeros
+        self.actor_critic = slice(None) if self.paired else slice(0, 1)
+
+    def build_actors(self) -> nn.Module:
+        return ActorEnsemble(self.n_actors, self.spec.obs_dim, self.spec.act_dim, self.cfg.hidden,
+                             self.max_action)
+
+    # ----- acting -------------------------------------------------------------------------------------
+    def select(self, obs: Tensor, actions: Tensor) -> Tensor:
+        """The action taken, given every actor's action [N, A] at one state obs [1, O]."""
+        if self.n_actors == 1:
+            return actions[0]
+        # Each actor scored by its own critic; argmax returns the first maximum, so ties go to actor 1.
+        q = self.critics(obs.expand(self.n_actors, -1).unsqueeze(1), actions.unsqueeze(1))
+        return actions[q.squeeze(1).argmax()]
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        with torch.no_grad():
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+            actions, _ = self.actors(obs_t)
+            action = self.select(obs_t, actions[:, 0]).cpu().numpy()
+        if explore:
+            bound = self.spec.max_action
+            noise = self.rng.normal(0.0, self.cfg.expl_noise * bound, size=action.shape)
+            action = np.clip(action + noise, -bound, bound)
+        return action.astype(np.float32)
+
+    def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        return self.actors(obs)
+
+    # ----- the critic target ----------------------------------------------------------------------------
+    def smoothing_noise(self, like: Tensor) -> Tensor:
+        sigma = self.cfg.policy_noise * self.max_action
+        clip = self.cfg.noise_clip * self.max_action
+        return torch.max(torch.min(torch.randn_like(like) * sigma, clip), -clip)
+
+    def clip_action(self, action: Tensor) -> Tensor:
+        return torch.max(torch.min(action, self.max_action), -self.max_action)
+
+    def target_actions(self, next_obs: Tensor) -> Tensor:
+        """Every target actor's smoothed action on each minibatch's next states: [N, K, B, A].
+
+        One noise draw per transition is shared by all target actors (DARC, TDDR reference code)."""
+        k, b, _ = next_obs.shape
+        flat = next_obs.reshape(k * b, -1)
+        actions, _ = self.actor_target(flat)  # [N, K*B, A]
+        noise = self.smoothing_noise(actions[0])
+        return self.clip_action(actions + noise).reshape(self.n_actors, k, b, -1)
+
+    def next_values(self, batch: Batch) -> Tensor:
+        """Per-actor clipped double-Q value on each minibatch: min over the target critics, [N, K, B]."""
+        actions = self.target_actions(batch.next_obs)
+        n, k, b, a = actions.shape
+        obs = batch.next_obs.unsqueeze(0).expand(n, -1, -1, -1).reshape(n * k * b, -1)
+        q = self.critic_target(obs, actions.reshape(n * k * b, a))  # [M, N*K*B]
+        return q.min(dim=0).values.reshape(n, k, b)
+
+    def combine(self, values: Tensor, batch: Batch) -> Tensor:
+        """Bootstrap value [K, B] from per-actor values [N, K, B]. TD3: the single actor's."""
+        return values[0]
+
+    def critic_targets(self, batch: Batch) -> Tensor:
+        """y [K, B] for each minibatch, computed without gradients."""
+        v = self.combine(self.next_values(batch), batch)
+        return batch.rew + self.cfg.gamma * batch.not_done * v
+
+    # ----- losses ------------------------------------------------------------------------------------------
+    def critic_loss(self, batch: Batch, y: Tensor) -> Tensor:
+        """Sum over critics of the MSE of critic m on its minibatch."""
+        q = self.critics(batch.obs[self.critic_batch], batch.act[self.critic_batch])
+        return ((q - y[self.critic_batch]) ** 2).mean(dim=-1).sum()
+
+    def policy_loss(self, obs: Tensor, actions: Tensor) -> Tensor:
+        """Each actor's original loss [N]: -mean Q(s, mu_i(s)) under the critic that scores actor i."""
+        return -self.critics(obs, actions, self.actor_critic).mean(dim=-1)
+
+    def rdr_loss(self, batch: Batch, phi: Tensor) -> Tensor:
+        """L_i for every actor [N], on the states of actor i's minibatch."""
+        if self.n_batches == 1:
+            return distinguishability(phi)
+        with torch.no_grad():
+            _, cross = self.actors(batch.obs.reshape(-1, batch.obs.shape[-1]))  # [N, K*B, D]
+        return distinguishability(phi, cross.reshape(self.n_actors, self.n_batches, *phi.shape[1:]))
+
+    # ----- the update ----------------------------------------------------------------------------------
+    def actor_update_due(self) -> bool:
+        return self.updates % self.cfg.policy_freq == 0
+
+    def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:
+        self.updates += 1
+        batch = buffer.sample(self.n_batches, self.cfg.batch_size)
+        with torch.no_grad():
+            y = self.critic_targets(batch)
+        critic_loss = self.critic_loss(batch, y)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        logs = {"critic_loss": critic_loss.detach()}
+        if self.actor_update_due():
+            logs.update(self.update_actors(batch))
+            self.update_targets()
+        return logs
+
+    def update_actors(self, batch: Batch) -> dict[str, Tensor]:
+        obs = batch.obs[self.actor_batch]
+        actions, phi = self.actors(obs)
+        policy_loss = self.policy_loss(obs, actions).sum()
+        loss = policy_loss
+        logs = {"actor_loss": policy_loss.detach()}
+        if self.beta > 0:  # beta = 0 never calls the regulariser: the run is the base algorithm, exactly
+            rdr = self.rdr_loss(batch, phi).sum()
+            loss = loss + self.beta * rdr
+            logs["rdr_loss"] = rdr.detach()
+        # Gradients for the actors only: the critics' weight gradients would be computed and thrown away.
+        grads = torch.autograd.grad(loss, self.actor_params)
+        for p, g in zip(self.actor_params, grads):
+            p.grad = g
+        self.actor_opt.step()
+        return logs
+
+    def update_targets(self) -> None:
+        soft_update(self.critic_target, self.critics, self.cfg.tau)
+        if self.actor_target is not None:
+            soft_update(self.actor_target, self.actors, self.cfg.tau)
+
+    # ----- state ---------------------------------------------------------------------------------------
+    def modules(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
+        parts = {"actors": self.actors, "critics": self.critics, "critic_target": self.critic_target,
+                 "actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
+        if self.actor_target is not None:
+            parts["actor_target"] = self.actor_target
+        return parts
+
+    def state_dict(self) -> dict:
+        state = {name: part.state_dict() for name, part in self.modules().items()}
+        state["updates"] = self.updates
+        state["rng"] = self.rng.bit_generator.state
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, part in self.modules().items():
+            part.load_state_dict(state[name])
+        self.updates = int(state["updates"])
+        self.rng.bit_generator.state = state["rng"]

@@ -1,0 +1,50 @@
+"""DARC (Lyu et al., AAAI 2022, dmksjfl/DARC @ 112ddf7): double actors with regularised critics.
+
+Pair i = actor i + critic i on minibatch i, every pair updated once per env step. The target mixes the
+actors' clipped double-Q values, nu * min + (1 - nu) * max; critic i is pulled towards the others by
+lambda * MSE. N actors: min over all target critics per actor, then the nu-mix over all actors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from rdr.algos.base import ActorCritic
+from rdr.buffer import Batch
+from rdr.config import AlgoConfig
+
+
+@dataclass
+class DARCConfig(AlgoConfig):
+    default_actors: int = 2
+    policy_freq: int = 1  # the reference parses --policy-freq and ignores it: every pair, every env step
+    nu: float = 0.1  # q_weight: weight of the min over actors in the soft mix
+    reg: float = 0.005  # lambda: weight of the cross-critic regulariser
+
+
+class DARC(ActorCritic):
+    name = "darc"
+    config_class = DARCConfig
+    min_actors = 2
+    max_actors = None
+    paired = True
+
+    def combine(self, values: Tensor, batch: Batch) -> Tensor:
+        nu = self.cfg.nu
+        return nu * values.min(dim=0).values + (1.0 - nu) * values.max(dim=0).values
+
+    def critic_loss(self, batch: Batch, y: Tensor) -> Tensor:
+        n, k, b = self.n_critics, self.n_batches, batch.rew.shape[-1]
+        # Every critic on every minibatch: q_all[m, i] = Q_m on minibatch i. Critic i trains on q_all[i, i].
+        q_all = self.critics(batch.obs.reshape(k * b, -1), batch.act.reshape(k * b, -1)).reshape(n, k, b)
+        own = torch.arange(n, device=q_all.device)
+        q = q_all[own, own]  # [N, B]
+        td = ((q - y) ** 2).mean(dim=-1)
+        # lambda * mean over j != i of MSE(Q_i, stopgrad(Q_j)) on minibatch i; for N = 2 the reference term.
+        others = q_all.detach().transpose(0, 1)  # [i, j, B] = Q_j on minibatch i
+        gap = ((q.unsqueeze(1) - others) ** 2).mean(dim=-1)  # [i, j]
+        reg = (gap.sum(dim=1) - gap.diagonal()) / (n - 1)
+        return (td + self.cfg.reg * reg).sum()

@@ -1,0 +1,96 @@
+"""Structured configs: the schema Hydra checks every override against, at compose time.
+
+The YAML files under conf/ hold the values; these dataclasses hold the types and the paper's shared
+defaults, so a misspelt key or a wrong type fails before anything runs. `register()` puts them in
+Hydra's ConfigStore and registers the resolvers the run-directory template uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from omegaconf import MISSING, OmegaConf
+
+
+@dataclass
+class AlgoConfig:
+    """Hyperparameters shared by every algorithm; the paper's values (section IV.A.4) as defaults."""
+
+    name: str = MISSING
+    default_actors: int = 1
+    hidden: list[int] = field(default_factory=lambda: [256, 256])
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    policy_freq: int = 2
+    expl_noise: float = 0.1  # std of the exploration noise, in units of the action bound
+    policy_noise: float = 0.2  # target policy smoothing noise std, in units of the action bound
+    noise_clip: float = 0.5  # clip of the smoothing noise, in units of the action bound
+
+
+@dataclass
+class EnvConfig:
+    name: str = MISSING
+    id: str = MISSING
+    max_episode_steps: int | None = None
+    task_mode: str | None = None
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class BudgetConfig:
+    name: str = MISSING
+    total_steps: int = MISSING
+    start_steps: int = MISSING
+    eval_every: int = MISSING
+    eval_episodes: int = MISSING
+    final_window: int = MISSING
+    checkpoint_every: int = MISSING
+    log_every: int = 1000  # updates between two rows of train.csv
+
+
+@dataclass
+class Config:
+    algo: Any = MISSING
+    env: EnvConfig = MISSING
+    budget: BudgetConfig = MISSING
+    beta: float = 0.001
+    n_actors: int | None = None
+    seed: int = 0
+    device: str = "auto"
+    threads: int | None = None
+    sweep: str = "default"
+    run_root: str = "runs"
+    progress: bool = True
+
+
+# Keys that change how a run executes but not what it computes; two configs that differ only here are
+# the same experiment, so a rerun with another device or thread count resumes instead of being refused.
+RUNTIME_KEYS = ("device", "threads", "progress", "run_root")
+
+
+def actor_count(n_actors: int | None, default_actors: int) -> int:
+    return default_actors if n_actors is None else n_actors
+
+
+def run_path(algo: str, env: str, beta: float, n_actors: int | None, default_actors: int, seed: int) -> str:
+    """The run directory below the sweep, derived from the config so a rerun finds its own runs."""
+    return f"{algo}/{env}/beta{beta}-n{actor_count(n_actors, default_actors)}/seed{seed}"
+
+
+def register() -> None:
+    from hydra.core.config_store import ConfigStore
+
+    from rdr.algos import REGISTRY
+
+    cs = ConfigStore.instance()
+    cs.store(name="schema", node=Config)
+    for name, agent_cls in REGISTRY.items():
+        cs.store(group="algo", name=f"{name}_schema", node=agent_cls.config_class)
+    cs.store(group="env", name="env_schema", node=EnvConfig)
+    cs.store(group="budget", name="budget_schema", node=BudgetConfig)
+    OmegaConf.register_new_resolver("rdr_run_path", run_path, replace=True)

@@ -1,0 +1,194 @@
+"""The run directory: what a run leaves behind, written so that a crash never corrupts it.
+
+result.json  status (running, completed, failed, diverged), final return, throughput, versions, config
+eval.csv     one row per evaluation
+train.csv    losses every `log_every` updates
+checkpoint.pt  the whole training state (see rdr/checkpoint.py)
+
+Every whole-file write goes to a temporary file that is renamed over the old one, so a reader or a
+crash sees the old version or the new one, never half of either.
+"""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+import io
+import json
+import math
+import os
+import subprocess
+from contextlib import contextmanager
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+RESULT = "result.json"
+EVAL = "eval.csv"
+TRAIN = "train.csv"
+CHECKPOINT = "checkpoint.pt"
+HYDRA_DIR = ".hydra"
+HYDRA_PENDING = ".hydra_pending"
+
+
+class RunDirectoryConflict(RuntimeError):
+    """The directory already holds a run of another configuration."""
+
+
+class RunDirectoryBusy(RuntimeError):
+    """Another process is running this run right now."""
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_json(path: Path, payload: dict) -> None:
+    atomic_write_bytes(path, (json.dumps(payload, indent=2, default=_json_default) + "\n").encode())
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if hasattr(value, "item"):  # numpy / torch scalars
+        return value.item()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def config_difference(stored: dict, requested: dict, prefix: str = "") -> list[str]:
+    """Human-readable lines naming every key whose value differs between two nested configs."""
+    lines = []
+    for key in sorted(set(stored) | set(requested)):
+        name = f"{prefix}{key}"
+        a, b = stored.get(key, "<absent>"), requested.get(key, "<absent>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            lines += config_difference(a, b, prefix=f"{name}.")
+        elif a != b:
+            lines.append(f"{name}: stored {a!r}, requested {b!r}")
+    return lines
+
+
+class CsvLog:
+    """Appends rows to a CSV whose header is fixed by the first row written."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.columns: list[str] | None = None
+        if path.exists() and path.stat().st_size > 0:
+            with open(path, newline="") as f:
+                self.columns = next(csv.reader(f), None)
+
+    def write(self, row: dict[str, Any]) -> None:
+        new_file = self.columns is None
+        if new_file:
+            self.columns = list(row)
+        with open(self.path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore")
+            if new_file:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def trim_after(self, step: int) -> None:
+        """Drop the rows logged after `step`: on resume they are recomputed from the checkpoint."""
+        if not self.path.exists():
+            return
+        with open(self.path, newline="") as f:
+            rows = list(csv.reader(f))
+        if not rows:
+            return
+        header, body = rows[0], rows[1:]
+        kept = [r for r in body if r and int(float(r[0])) <= step]
+        out = io.StringIO()
+        csv.writer(out).writerows([header, *kept])
+        atomic_write_bytes(self.path, out.getvalue().encode())
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
+        self.columns = None
+
+
+def package_versions() -> dict[str, str]:
+    names = ("torch", "numpy", "gymnasium", "mujoco", "hydra-core", "omegaconf")
+    versions = {}
+    for name in names:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+class RunDirectory:
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.result_path = self.path / RESULT
+        self.checkpoint_path = self.path / CHECKPOINT
+        self.eval_log = CsvLog(self.path / EVAL)
+        self.train_log = CsvLog(self.path / TRAIN)
+
+    def read_result(self) -> dict | None:
+        if not self.result_path.exists():
+            return None
+        with open(self.result_path) as f:
+            return json.load(f)
+
+    def check_identity(self, identity: dict) -> dict | None:
+        """The stored result, after checking that it belongs to the same experiment as `identity`."""
+        stored = self.read_result()
+        if stored is not None and stored.get("identity") != identity:
+            diff = config_difference(stored.get("identity") or {}, identity)
+            raise RunDirectoryConflict(
+                f"{self.path} already holds a run of another configuration; nothing was changed.\n  "
+                + "\n  ".join(diff[:20])
+                + "\nGive this experiment its own directory (e.g. sweep=NAME) or move the old run away."
+            )
+        return stored
+
+    def adopt_hydra_files(self) -> None:
+        """Move the .hydra files Hydra wrote for this launch into place (see conf/config.yaml)."""
+        pending = self.path / HYDRA_PENDING
+        if not pending.is_dir():
+            return
+        final = self.path / HYDRA_DIR
+        final.mkdir(exist_ok=True)
+        for item in pending.iterdir():
+            os.replace(item, final / item.name)
+        pending.rmdir()
+
+    def discard_hydra_files(self) -> None:
+        pending = self.path / HYDRA_PENDING
+        if pending.is_dir():
+            for item in pending.iterdir():
+                item.unlink()
+            pending.rmdir()
+
+    def write_result(self, payload: dict) -> None:
+        atomic_write_json(self.result_path, payload)
+
+    @contextmanager
+    def lock(self):
+        """Hold an exclusive lock for the run's lifetime, so two launches never train into one directory."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        with open(self.path / ".lock", "w") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise RunDirectoryBusy(f"{self.path} is being run by another process right now") from None
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)

@@ -1,0 +1,302 @@
+"""The one shared training loop: collect, store, update, evaluate, log, checkpoint.
+
+It knows no algorithm: it calls `agent.act`, `agent.update` after each env step past the random start
+steps, `agent.on_episode_end`, and `agent.eval_act` for evaluation. `run(cfg)` is the Hydra entry point:
+it validates the config, claims the run directory, and trains, resumes, or skips a finished run.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import random
+import time
+import traceback
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from rdr import checkpoint
+from rdr.algos import Agent, EnvSpec, agent_class
+from rdr.buffer import ReplayBuffer
+from rdr.config import RUNTIME_KEYS, Config, run_path
+from rdr.envs import make_env
+from rdr.records import RunDirectory, git_commit, package_versions
+from rdr.validation import ConfigError, validate
+
+log = logging.getLogger(__name__)
+
+DIVERSITY_BATCH = 256
+
+
+class Diverged(RuntimeError):
+    """A loss or parameter became NaN or infinite."""
+
+
+def env_spec(env: gym.Env) -> EnvSpec:
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box) or not np.allclose(space.low, -space.high):
+        raise ConfigError(f"{env.spec.id}: the actors need a symmetric Box action space, got {space}")
+    return EnvSpec(env.observation_space.shape[0], space.shape[0], space.high.astype(np.float32))
+
+
+def evaluate(agent: Agent, env: gym.Env, episodes: int) -> list[float]:
+    """Deterministic episodes on the evaluation env; their steps never count toward the budget."""
+    returns = []
+    for _ in range(episodes):
+        obs, _ = env.reset()
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(agent.eval_act(obs))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return returns
+
+
+def final_return(eval_rows: list[tuple[int, float]], total_steps: int, final_window: int) -> float:
+    """Mean evaluation return over the evaluations in the last `final_window` steps (paper: 100k of 1M)."""
+    window = [ret for step, ret in eval_rows if step > total_steps - final_window]
+    return float(np.mean(window)) if window else math.nan
+
+
+@dataclass
+class Progress:
+    """The loop's counters: everything besides the agent, buffer and RNGs needed to resume."""
+
+    step: int = 0
+    episode: int = 0
+    episode_return: float = 0.0
+    episode_steps: int = 0
+
+
+class Trainer:
+    def __init__(self, cfg: Config, n_actors: int, device: torch.device, run_dir: RunDirectory) -> None:
+        self.cfg, self.budget, self.run_dir = cfg, cfg.budget, run_dir
+        env_cfg = cfg.env
+        kwargs = dict(env_cfg.kwargs)
+        self.env = make_env(env_cfg.id, cfg.seed, env_cfg.max_episode_steps, env_cfg.task_mode, **kwargs)
+        self.eval_env = make_env(env_cfg.id, cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
+                                 **kwargs)
+        spec = env_spec(self.env)
+        self.agent = agent_class(cfg.algo.name)(spec, cfg.algo, n_actors, cfg.beta, device, cfg.seed)
+        capacity = min(cfg.algo.buffer_size, self.budget.total_steps)
+        self.buffer = ReplayBuffer(spec.obs_dim, spec.act_dim, capacity, device)
+        self.progress = Progress()
+        self.eval_rows: list[tuple[int, float]] = []
+        self.diversity_states: torch.Tensor | None = None
+        self.obs, _ = self.env.reset(seed=cfg.seed)
+        self.last_eval = math.nan
+
+    # ----- checkpointing ----------------------------------------------------------------------------
+    def state(self) -> dict:
+        p = self.progress
+        return {"agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(),
+                "rng": checkpoint.rng_states(), "env": checkpoint.env_rng_state(self.env),
+                "eval_env": checkpoint.env_rng_state(self.eval_env),
+                "progress": {"step": p.step, "episode": p.episode},
+                "eval_rows": [list(r) for r in self.eval_rows], "diversity_states": self.diversity_states,
+                "obs": torch.as_tensor(self.obs)}
+
+    def restore(self, state: dict) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self.buffer.load_state_dict(state["buffer"])
+        checkpoint.restore_rng_states(state["rng"])
+        checkpoint.restore_env_rng_state(self.env, state["env"])
+        checkpoint.restore_env_rng_state(self.eval_env, state["eval_env"])
+        self.progress = Progress(**state["progress"])
+        self.eval_rows = [(int(s), float(r)) for s, r in state["eval_rows"]]
+        self.diversity_states = state["diversity_states"]
+        self.obs = state["obs"].numpy()
+        if self.eval_rows:
+            self.last_eval = self.eval_rows[-1][1]
+
+    def save_checkpoint(self) -> None:
+        """Saved at episode boundaries only, where the environment's state is its reset RNG alone."""
+        checkpoint.save(self.run_dir.checkpoint_path, self.state())
+
+    # ----- the loop ---------------------------------------------------------------------------------
+    def train(self) -> None:
+        b, p = self.budget, self.progress
+        start_time, start_step = time.perf_counter(), p.step
+        checkpoint_due = (p.step // b.checkpoint_every + 1) * b.checkpoint_every
+        bar = tqdm(total=b.total_steps, initial=p.step, disable=not self.cfg.progress, unit="step",
+                   dynamic_ncols=True, mininterval=1.0, desc=f"{self.cfg.algo.name} {self.cfg.env.name}")
+        while p.step < b.total_steps:
+            if p.step < b.start_steps:
+                action = self.env.action_space.sample()
+            else:
+                action = self.agent.act(self.obs, explore=True)
+            next_obs, reward, terminated, truncated, _ = self.env.step(action)
+            self.buffer.add(self.obs, action, reward, next_obs, terminated)
+            p.step += 1
+            p.episode_return += float(reward)
+            p.episode_steps += 1
+            if p.step > b.start_steps:
+                logs = self.agent.update(self.buffer)
+                if logs and self.agent_updates % b.log_every == 0:
+                    self.log_train(logs)
+            episode_over = terminated or truncated
+            if episode_over:
+                self.agent.on_episode_end(p.episode_return)
+                p.episode += 1
+                p.episode_return, p.episode_steps = 0.0, 0
+                self.obs, _ = self.env.reset()
+            else:
+                self.obs = next_obs
+            if p.step % b.eval_every == 0:
+                elapsed = time.perf_counter() - start_time
+                self.log_eval(elapsed, (p.step - start_step) / max(elapsed, 1e-9))
+                bar.set_postfix(eval=f"{self.last_eval:.2f}", refresh=False)
+            if p.step % 100 == 0 or p.step == b.total_steps:
+                bar.update(p.step - bar.n)
+            if episode_over and p.step >= checkpoint_due:
+                self.check_finite()
+                self.save_checkpoint()
+                checkpoint_due = (p.step // b.checkpoint_every + 1) * b.checkpoint_every
+        bar.close()
+        self.wall_time = time.perf_counter() - start_time
+        self.steps_per_second = (p.step - start_step) / max(self.wall_time, 1e-9)
+
+    @property
+    def agent_updates(self) -> int:
+        return self.progress.step - self.budget.start_steps
+
+    def log_train(self, logs: dict[str, torch.Tensor]) -> None:
+        values = {k: float(v) for k, v in logs.items()}  # the loop's only host sync, every log_every updates
+        bad = [k for k, v in values.items() if not math.isfinite(v)]
+        if bad:
+            raise Diverged(f"{bad[0]} became {values[bad[0]]} at step {self.progress.step}")
+        self.run_dir.train_log.write({"step": self.progress.step, "update": self.agent_updates, **values})
+
+    def check_finite(self) -> None:
+        for name, module in self.agent.state_dict().items():
+            if isinstance(module, dict):
+                for key, value in module.items():
+                    if torch.is_tensor(value) and value.is_floating_point() and not torch.isfinite(value).all():
+                        raise Diverged(f"{name}.{key} holds NaN or inf at step {self.progress.step}")
+
+    def log_eval(self, elapsed: float, steps_per_second: float) -> None:
+        returns = evaluate(self.agent, self.eval_env, self.budget.eval_episodes)
+        step = self.progress.step
+        self.last_eval = float(np.mean(returns))
+        self.eval_rows.append((step, self.last_eval))
+        row = {"step": step, "return_mean": self.last_eval, "return_std": float(np.std(returns))}
+        row.update({f"return_{i}": r for i, r in enumerate(returns)})
+        row.update(wall_time_s=elapsed, env_steps_per_s=steps_per_second)
+        row.update(self.diversity())
+        self.run_dir.eval_log.write(row)
+
+    def diversity(self) -> dict[str, float]:
+        """Diversity metrics on a fixed batch of replay states, drawn once with its own generator."""
+        if self.diversity_states is None:
+            gen = torch.Generator().manual_seed(self.cfg.seed + 1)
+            idx = torch.randint(0, self.buffer.size, (DIVERSITY_BATCH,), generator=gen)
+            self.diversity_states = self.buffer.data["obs"][idx.to(self.buffer.device)].cpu()
+        return self.agent.diversity(self.diversity_states.to(self.agent.device))
+
+    def final_return(self) -> float:
+        return final_return(self.eval_rows, self.budget.total_steps, self.budget.final_window)
+
+
+# ----- the entry point --------------------------------------------------------------------------------
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def to_config(cfg: DictConfig | Config) -> Config:
+    return cfg if isinstance(cfg, Config) else OmegaConf.to_object(cfg)
+
+
+def identity_of(cfg: Config, n_actors: int) -> dict:
+    """What makes two runs the same experiment: the resolved config without runtime-only keys."""
+    resolved = OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)
+    for key in RUNTIME_KEYS:
+        resolved.pop(key, None)
+    resolved["n_actors"] = n_actors
+    return resolved
+
+
+def default_run_dir(cfg: Config) -> Path:
+    """Where Hydra would put this run (used when `run` is called without Hydra, e.g. from tests)."""
+    tail = run_path(cfg.algo.name, cfg.env.name, cfg.beta, cfg.n_actors, cfg.algo.default_actors, cfg.seed)
+    return Path(cfg.run_root) / cfg.sweep / tail
+
+
+def hydra_run_dir() -> Path | None:
+    from hydra.core.hydra_config import HydraConfig
+
+    return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else None
+
+
+def run(cfg: DictConfig | Config, run_dir: str | Path | None = None) -> float:
+    """Validate, then train (or resume, or skip a completed run) in the run directory; the final return."""
+    config = to_config(cfg)
+    n_actors, device = validate(config)
+    directory = RunDirectory(run_dir or hydra_run_dir() or default_run_dir(config))
+    identity = identity_of(config, n_actors)
+    with directory.lock():
+        try:
+            stored = directory.check_identity(identity)
+        except Exception:
+            directory.discard_hydra_files()
+            raise
+        if stored is not None and stored.get("status") == "completed":
+            directory.discard_hydra_files()
+            print(f"skipped: {directory.path} already completed (final return {stored['final_return']})")
+            return stored["final_return"]
+        directory.adopt_hydra_files()
+        return _train_in(directory, config, n_actors, device, identity)
+
+
+def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict) -> float:
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    seed_everything(cfg.seed)
+    record = {"status": "running", "algo": cfg.algo.name, "env": cfg.env.name, "beta": cfg.beta,
+              "n_actors": n_actors, "seed": cfg.seed, "sweep": cfg.sweep, "budget": cfg.budget.name,
+              "final_return": None, "steps": 0, "total_steps": cfg.budget.total_steps, "wall_time_s": None,
+              "env_steps_per_s": None, "error": None, "traceback": None, "device": str(device),
+              "torch_threads": torch.get_num_threads(), "versions": package_versions(),
+              "git_commit": git_commit(), "started_at": _now(), "finished_at": None,
+              "identity": identity, "config": OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)}
+    trainer = Trainer(cfg, n_actors, device, directory)
+    if directory.checkpoint_path.exists():
+        trainer.restore(checkpoint.load(directory.checkpoint_path))
+        for csv_log in (directory.eval_log, directory.train_log):
+            csv_log.trim_after(trainer.progress.step)
+        print(f"resuming {directory.path} from step {trainer.progress.step}")
+    else:
+        directory.eval_log.remove()
+        directory.train_log.remove()
+    directory.write_result(record)
+    try:
+        trainer.train()
+    except Diverged as err:
+        record.update(status="diverged", error=str(err), steps=trainer.progress.step, finished_at=_now())
+        directory.write_result(record)
+        raise
+    except BaseException as err:  # KeyboardInterrupt included: the record must say the run did not finish
+        record.update(status="failed", error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
+                      steps=trainer.progress.step, finished_at=_now())
+        directory.write_result(record)
+        raise
+    result = trainer.final_return()
+    record.update(status="completed", final_return=result, steps=trainer.progress.step,
+                  wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
+    directory.write_result(record)
+    print(f"final return {result:.3f}  ({cfg.algo.name} on {cfg.env.name}, beta={cfg.beta}, "
+          f"{n_actors} actor(s), seed {cfg.seed})\nrun directory: {directory.path}")
+    return result
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")

@@ -1,0 +1,84 @@
+"""Checks every value a run depends on before any compute; each message names the key, the value and
+what is allowed."""
+
+from __future__ import annotations
+
+import torch
+
+from rdr.algos import agent_class
+from rdr.config import BudgetConfig, Config, actor_count
+from rdr.envs import validate_env
+
+
+class ConfigError(ValueError):
+    """A configuration value that no run can use."""
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise ConfigError(message)
+
+
+def resolve_device(requested: str) -> torch.device:
+    if requested == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(requested)
+    except RuntimeError:
+        raise ConfigError(f"device={requested!r}: use auto, cpu, cuda or cuda:N") from None
+    _require(device.type in ("cpu", "cuda"), f"device={requested!r}: use auto, cpu, cuda or cuda:N")
+    if device.type == "cuda":
+        _require(torch.cuda.is_available(), f"device={requested!r}, but this torch build sees no CUDA device "
+                 f"(torch {torch.__version__}); use device=cpu or device=auto")
+        count = torch.cuda.device_count()
+        _require(device.index is None or device.index < count,
+                 f"device={requested!r}, but only {count} CUDA device(s) are visible")
+    return device
+
+
+def check_budget(b: BudgetConfig) -> None:
+    for key in ("total_steps", "eval_every", "eval_episodes", "final_window", "checkpoint_every", "log_every"):
+        _require(getattr(b, key) >= 1, f"budget.{key}={getattr(b, key)}: must be a positive integer")
+    _require(b.start_steps >= 0, f"budget.start_steps={b.start_steps}: must be >= 0")
+    _require(b.start_steps < b.total_steps, f"budget.start_steps={b.start_steps} must be below "
+             f"budget.total_steps={b.total_steps}, or no update ever happens")
+    _require(b.final_window <= b.total_steps, f"budget.final_window={b.final_window} exceeds "
+             f"budget.total_steps={b.total_steps}")
+    _require(b.eval_every <= b.final_window, f"budget.eval_every={b.eval_every} leaves no evaluation in the "
+             f"final window budget.final_window={b.final_window}: the final return would be undefined")
+
+
+def check_algo(cfg: Config, n_actors: int) -> None:
+    a = cfg.algo
+    cls = agent_class(a.name)
+    _require(n_actors >= 1, f"n_actors={n_actors}: must be at least 1")
+    try:
+        cls.check_actor_count(n_actors)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    for key in ("actor_lr", "critic_lr", "batch_size", "buffer_size", "policy_freq"):
+        _require(getattr(a, key) > 0, f"algo.{key}={getattr(a, key)}: must be positive")
+    _require(0 < a.gamma <= 1, f"algo.gamma={a.gamma}: must lie in (0, 1]")
+    _require(0 < a.tau <= 1, f"algo.tau={a.tau}: must lie in (0, 1]")
+    _require(len(a.hidden) >= 1 and all(h >= 1 for h in a.hidden),
+             f"algo.hidden={list(a.hidden)}: needs at least one positive layer width")
+    for key in ("expl_noise", "policy_noise", "noise_clip"):
+        _require(getattr(a, key) >= 0, f"algo.{key}={getattr(a, key)}: must be >= 0")
+
+
+def validate(cfg: Config) -> tuple[int, torch.device]:
+    """Raise ConfigError on the first bad value; return the actor count and the device to use."""
+    n_actors = actor_count(cfg.n_actors, cfg.algo.default_actors)
+    check_algo(cfg, n_actors)
+    _require(cfg.beta >= 0, f"beta={cfg.beta}: must be >= 0 (0 = the base algorithm without RDR)")
+    _require(cfg.beta == 0 or n_actors >= 2, f"beta={cfg.beta} with {n_actors} actor: RDR compares an actor "
+             f"with the others, so it needs n_actors >= 2; use beta=0 for algo={cfg.algo.name}")
+    _require(cfg.threads is None or cfg.threads >= 1, f"threads={cfg.threads}: must be >= 1 or null")
+    check_budget(cfg.budget)
+    try:
+        validate_env(cfg.env.id, cfg.env.task_mode, dict(cfg.env.kwargs))
+    except ValueError as err:
+        raise ConfigError(f"env={cfg.env.name}: {err}") from None
+    _require(cfg.env.max_episode_steps is None or cfg.env.max_episode_steps >= 1,
+             f"env.max_episode_steps={cfg.env.max_episode_steps}: must be >= 1 or null")
+    return n_actors, resolve_device(cfg.device)
