@@ -19,15 +19,18 @@ from rdr.records import atomic_write_bytes
 
 
 def rng_states() -> dict[str, Any]:
-    return {"python": random.getstate(), "numpy": np.random.get_state(legacy=False),
-            "torch": torch.get_rng_state(),
+    legacy = np.random.get_state(legacy=False)
+    legacy["state"]["key"] = torch.from_numpy(legacy["state"]["key"].astype(np.int64))
+    return {"python": random.getstate(), "numpy": legacy, "torch": torch.get_rng_state(),
             "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}
 
 
 def restore_rng_states(state: dict[str, Any]) -> None:
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
-    np.random.set_state(state["numpy"])
+    legacy = dict(state["numpy"])
+    legacy["state"] = {**legacy["state"], "key": legacy["state"]["key"].numpy().astype(np.uint32)}
+    np.random.set_state(legacy)
     torch.set_rng_state(state["torch"])
     if state["cuda"] and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])

@@ -81,6 +81,8 @@ class Trainer:
         self.cfg, self.budget, self.run_dir = cfg, cfg.budget, run_dir
         env_cfg = cfg.env
         kwargs = dict(env_cfg.kwargs)
+        if env_cfg.task_mode == "per_seed":
+            kwargs.setdefault("task_seed", cfg.seed)  # the evaluation env must get the training env's task
         self.env = make_env(env_cfg.id, cfg.seed, env_cfg.max_episode_steps, env_cfg.task_mode, **kwargs)
         self.eval_env = make_env(env_cfg.id, cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
                                  **kwargs)

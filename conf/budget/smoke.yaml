@@ -2,10 +2,10 @@
 defaults:
   - budget_schema
 name: smoke
-total_steps: 600
-start_steps: 200
-eval_every: 200
-eval_episodes: 2
-final_window: 200
-checkpoint_every: 300
+total_steps: 300
+start_steps: 100
+eval_every: 100
+eval_episodes: 1
+final_window: 100
+checkpoint_every: 100
 log_every: 50

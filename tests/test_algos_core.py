@@ -1,0 +1,225 @@
+"""TD3, SAC and DARC: critic targets and losses recomputed by hand on tiny batches with fixed weights."""
+
+import numpy as np
+import pytest
+import torch
+from helpers import actor_action, member_forward, q_value
+
+import rdr.algos.base as base
+from rdr.algos import REGISTRY, EnvSpec
+from rdr.buffer import Batch, ReplayBuffer
+
+SPEC = EnvSpec(obs_dim=3, act_dim=2, max_action=np.array([1.0, 0.5], dtype=np.float32))
+MAX_A = torch.tensor([1.0, 0.5])
+
+
+def make(name: str, n_actors: int, beta: float = 0.0, **overrides):
+    cls = REGISTRY[name]
+    cfg = cls.config_class(name=name, hidden=[5], batch_size=4, gamma=0.9, **overrides)
+    torch.manual_seed(0)
+    return cls(SPEC, cfg, n_actors, beta, torch.device("cpu"), seed=0)
+
+
+def random_batch(k: int, b: int, seed: int = 1) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(obs=torch.randn(k, b, 3, generator=g), act=torch.rand(k, b, 2, generator=g) - 0.5,
+                 rew=torch.randn(k, b, generator=g), next_obs=torch.randn(k, b, 3, generator=g),
+                 not_done=torch.tensor([[1.0, 0.0, 1.0, 1.0]]).expand(k, b).clone())
+
+
+def fixed_noise(agent, k: int, b: int):
+    noise = (torch.rand(k * b, 2, generator=torch.Generator().manual_seed(7)) - 0.5) * 0.4
+    agent.smoothing_noise = lambda like: noise
+    return noise.reshape(k, b, 2)
+
+
+def filled_buffer(n: int = 64) -> ReplayBuffer:
+    buf = ReplayBuffer(3, 2, n, torch.device("cpu"))
+    rng = np.random.default_rng(0)
+    for _ in range(n):
+        buf.add(rng.normal(size=3), rng.uniform(-0.5, 0.5, 2), rng.normal(), rng.normal(size=3), False)
+    return buf
+
+
+# ----- TD3 -------------------------------------------------------------------------------------------
+def test_td3_target_and_losses_by_hand():
+    agent = make("td3", 1)
+    batch = random_batch(1, 4)
+    noise = fixed_noise(agent, 1, 4)[0]
+    y = agent.critic_targets(batch)[0]
+    s, a, r, s2, nd = (t[0] for t in (batch.obs, batch.act, batch.rew, batch.next_obs, batch.not_done))
+    a2 = torch.clamp(actor_action(agent.actor_target, 0, s2) + noise, -MAX_A, MAX_A)
+    q_next = torch.min(q_value(agent.critic_target, 0, s2, a2), q_value(agent.critic_target, 1, s2, a2))
+    torch.testing.assert_close(y, r + 0.9 * nd * q_next)
+    assert nd[1] == 0 and torch.isclose(y[1], r[1])  # a true terminal does not bootstrap
+
+    loss = agent.critic_loss(batch, y.unsqueeze(0))
+    want = ((q_value(agent.critics, 0, s, a) - y) ** 2).mean() + ((q_value(agent.critics, 1, s, a) - y) ** 2).mean()
+    torch.testing.assert_close(loss, want)
+
+    actions, _ = agent.actors(batch.obs)
+    policy = agent.policy_loss(batch.obs, actions)
+    torch.testing.assert_close(policy[0], -q_value(agent.critics, 0, s, actor_action(agent.actors, 0, s)).mean())
+
+
+def test_td3_delays_actor_and_target_updates_to_every_second_iteration():
+    agent = make("td3", 1)
+    buf = filled_buffer()
+    snapshot = lambda module: [p.detach().clone() for p in module.parameters()]  # noqa: E731
+    actor0, target0, critic0 = snapshot(agent.actors), snapshot(agent.critic_target), snapshot(agent.critics)
+    logs = agent.update(buf)
+    assert "actor_loss" not in logs
+    assert all(torch.equal(a, b) for a, b in zip(actor0, agent.actors.parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(target0, agent.critic_target.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic0, agent.critics.parameters()))
+    assert "actor_loss" in agent.update(buf)
+    assert not all(torch.equal(a, b) for a, b in zip(actor0, agent.actors.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(target0, agent.critic_target.parameters()))
+
+
+# ----- DARC ------------------------------------------------------------------------------------------
+def darc_target_by_hand(agent, batch: Batch, noise: torch.Tensor, nu: float) -> torch.Tensor:
+    ys = []
+    for i in range(2):  # minibatch i
+        s2 = batch.next_obs[i]
+        values = []
+        for j in range(2):  # target actor j, the same noise for both
+            a2 = torch.clamp(actor_action(agent.actor_target, j, s2) + noise[i], -MAX_A, MAX_A)
+            values.append(torch.min(q_value(agent.critic_target, 0, s2, a2), q_value(agent.critic_target, 1, s2, a2)))
+        v = nu * torch.min(values[0], values[1]) + (1 - nu) * torch.max(values[0], values[1])
+        ys.append(batch.rew[i] + 0.9 * batch.not_done[i] * v)
+    return torch.stack(ys)
+
+
+@pytest.mark.parametrize("nu", [0.1, 1.0, 0.0])
+def test_darc_target_mixes_min_and_max_over_actors(nu):
+    agent = make("darc", 2, nu=nu)
+    batch = random_batch(2, 4)
+    noise = fixed_noise(agent, 2, 4)
+    torch.testing.assert_close(agent.critic_targets(batch), darc_target_by_hand(agent, batch, noise, nu))
+
+
+def test_darc_critic_loss_with_cross_critic_regulariser_and_policy_loss():
+    agent = make("darc", 2, reg=0.3)
+    batch = random_batch(2, 4)
+    y = torch.randn(2, 4)
+    want = 0.0
+    for i in range(2):
+        s, a = batch.obs[i], batch.act[i]
+        qi, qj = q_value(agent.critics, i, s, a), q_value(agent.critics, 1 - i, s, a)
+        want = want + ((qi - y[i]) ** 2).mean() + 0.3 * ((qi - qj) ** 2).mean()
+    torch.testing.assert_close(agent.critic_loss(batch, y), want)
+    agent.cfg.reg = 0.0
+    plain = sum(((q_value(agent.critics, i, batch.obs[i], batch.act[i]) - y[i]) ** 2).mean() for i in range(2))
+    torch.testing.assert_close(agent.critic_loss(batch, y), plain)
+
+    actions, _ = agent.actors(batch.obs)
+    policy = agent.policy_loss(batch.obs, actions)
+    for i in range(2):
+        s = batch.obs[i]
+        torch.testing.assert_close(policy[i], -q_value(agent.critics, i, s, actor_action(agent.actors, i, s)).mean())
+
+
+def test_darc_rdr_term_compares_partners_on_each_actors_own_minibatch():
+    agent = make("darc", 3, beta=0.01)
+    batch = random_batch(3, 4)
+    _, phi = agent.actors(batch.obs)
+    got = agent.rdr_loss(batch, phi)
+    for i in range(3):
+        own = member_forward(agent.actors.net, i, batch.obs[i])[1]
+        want = sum((own * member_forward(agent.actors.net, k, batch.obs[i])[1]).sum(-1).mean()
+                   for k in range(3) if k != i)
+        torch.testing.assert_close(got[i], want)
+
+
+def test_darc_acts_with_the_actor_its_own_critic_rates_highest_ties_to_actor_one():
+    agent = make("darc", 2)
+    obs = torch.zeros(1, 3)
+    actions = torch.tensor([[0.3, 0.1], [-0.2, 0.4]])
+    q = {"value": torch.tensor([[1.0], [2.0]])}
+    agent.critics = lambda o, a, members=None: q["value"]
+    torch.testing.assert_close(agent.select(obs, actions), actions[1])
+    q["value"] = torch.tensor([[2.0], [2.0]])
+    torch.testing.assert_close(agent.select(obs, actions), actions[0])
+
+
+# ----- SAC -------------------------------------------------------------------------------------------
+def sac_sample_by_hand(actors, obs, eps):
+    out, _ = member_forward(actors.net, 0, obs)
+    mean, raw = out.chunk(2, dim=-1)
+    log_std = -5.0 + 0.5 * 7.0 * (torch.tanh(raw) + 1)
+    u = mean + log_std.exp() * eps
+    logp = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
+    logp = (logp - torch.log(MAX_A * (1 - torch.tanh(u) ** 2) + 1e-6)).sum(-1)
+    return MAX_A * torch.tanh(u), logp
+
+
+def test_sac_target_and_actor_loss_by_hand():
+    agent = make("sac", 1, init_alpha=0.5)
+    batch = random_batch(1, 4)
+    torch.manual_seed(11)
+    y = agent.critic_targets(batch)[0]
+    torch.manual_seed(11)
+    eps = torch.randn(4, 2)
+    s2 = batch.next_obs[0]
+    a2, logp = sac_sample_by_hand(agent.actors, s2, eps)
+    q = torch.min(q_value(agent.critic_target, 0, s2, a2), q_value(agent.critic_target, 1, s2, a2))
+    torch.testing.assert_close(y, batch.rew[0] + 0.9 * batch.not_done[0] * (q - 0.5 * logp))
+
+
+def test_sac_actor_loss_and_temperature_step_by_hand():
+    agent = make("sac", 1, init_alpha=0.5)
+    batch = random_batch(1, 4)
+    s = batch.obs[0]
+    torch.manual_seed(5)
+    eps = torch.randn(4, 2)
+    a, logp = sac_sample_by_hand(agent.actors, s, eps)
+    want = (0.5 * logp - torch.min(q_value(agent.critics, 0, s, a), q_value(agent.critics, 1, s, a))).mean()
+    torch.manual_seed(5)
+    alpha_before = agent.alpha.clone()
+    logs = agent.update_actors(batch)
+    torch.testing.assert_close(logs["actor_loss"], want)
+    # J(alpha) = -alpha * mean(log pi + H_target), H_target = -|A|: alpha rises iff the entropy is too low.
+    entropy_gap = (logp.detach() - 2.0).mean()
+    torch.testing.assert_close(logs["alpha_loss"], -(0.5 * entropy_gap))
+    assert (agent.alpha > alpha_before) == (entropy_gap > 0)
+
+
+# ----- shared rules ------------------------------------------------------------------------------------
+def test_beta_zero_never_calls_the_regulariser(monkeypatch):
+    def boom(*args, **kwargs):
+        raise AssertionError("regulariser called")
+
+    monkeypatch.setattr(base, "distinguishability", boom)
+    buf = filled_buffer()
+    agent = make("darc", 2, beta=0.0)
+    for _ in range(3):
+        agent.update(buf)
+    with pytest.raises(AssertionError, match="regulariser called"):
+        make("darc", 2, beta=0.001).update(buf)
+
+
+def test_same_seed_same_updates_bit_for_bit():
+    buf = filled_buffer()
+    params = []
+    for _ in range(2):
+        agent = make("darc", 2, beta=0.001)
+        torch.manual_seed(3)
+        for _ in range(4):
+            agent.update(buf)
+        params.append(torch.cat([p.flatten() for p in agent.actors.parameters()]))
+    assert torch.equal(params[0], params[1])
+
+
+@pytest.mark.parametrize(("name", "n", "ok"), [("td3", 1, True), ("td3", 2, False), ("sac", 2, False),
+                                               ("darc", 1, False), ("darc", 2, True), ("darc", 5, True),
+                                               ("darc", 15, True), ("darc", 25, True)])
+def test_actor_counts(name, n, ok):
+    if not ok:
+        with pytest.raises(ValueError, match=f"n_actors={n}"):
+            make(name, n)
+        return
+    agent = make(name, n)
+    logs = agent.update(filled_buffer())
+    assert torch.isfinite(logs["critic_loss"])
+    assert agent.act(np.zeros(3, dtype=np.float32), explore=True).shape == (2,)

@@ -1,0 +1,119 @@
+"""launch.py as a user runs it: config composition, a real -m sweep in a subprocess, and learning."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import CONF, compose_config
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+
+from rdr.algos import REGISTRY
+from rdr.envs import make_env, validate_env
+from rdr.validation import check_budget
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def group(name: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / name).glob("*.yaml"))
+
+
+def launch(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run([sys.executable, str(ROOT / "launch.py"), *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("algo", group("algo"))
+def test_every_algorithm_config_composes_into_its_schema(algo):
+    cfg = OmegaConf.to_object(compose_config(f"algo={algo}", "beta=0"))
+    assert type(cfg.algo) is REGISTRY[cfg.algo.name].config_class
+
+
+@pytest.mark.parametrize("env", group("env"))
+def test_every_task_config_composes_and_names_a_valid_task(env):
+    cfg = OmegaConf.to_object(compose_config(f"env={env}"))
+    assert cfg.env.name == env
+    validate_env(cfg.env.id, cfg.env.task_mode, cfg.env.kwargs)
+
+
+@pytest.mark.parametrize("budget", group("budget"))
+def test_every_budget_composes_and_is_consistent(budget):
+    cfg = OmegaConf.to_object(compose_config(f"budget={budget}"))
+    check_budget(cfg.budget)
+    assert cfg.budget.name == budget
+
+
+def test_paper_budget_is_the_papers_protocol():
+    b = compose_config("budget=paper").budget
+    assert (b.total_steps, b.start_steps, b.eval_every, b.eval_episodes, b.final_window) == (
+        1_000_000, 10_000, 10_000, 10, 100_000)
+
+
+def test_per_task_values_come_from_the_algo_env_group():
+    assert compose_config("env=hopper").algo.nu == 0.15
+    assert compose_config("env=humanoid").algo.nu == 0.05
+    assert compose_config("env=nav2d_v1").algo.nu == 0.1
+
+
+@pytest.mark.parametrize("override", ["algo.nuu=1", "seed=abc", "beta=high", "budgett=paper", "env.horizon=5"])
+def test_misspelt_keys_and_wrong_types_fail_at_compose_time(override):
+    with pytest.raises(ConfigCompositionException):
+        compose_config(override)
+
+
+def test_sweep_runs_every_job_into_its_own_directory_and_a_rerun_skips_them(tmp_path):
+    args = ["-m", "algo=darc", "env=nav2d_v1,nav2d_v2", "beta=0,0.001", "seed=0,1", "budget=smoke",
+            f"run_root={tmp_path}", "progress=false"]
+    done = launch(*args, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = sorted((tmp_path / "default").rglob("result.json"))
+    assert len(results) == 8
+    records = [json.loads(p.read_text()) for p in results]
+    assert {r["status"] for r in records} == {"completed"}
+    assert {(r["env"], r["beta"], r["seed"]) for r in records} == {
+        (e, b, s) for e in ("nav2d_v1", "nav2d_v2") for b in (0.0, 0.001) for s in (0, 1)}
+    run = tmp_path / "default" / "darc" / "nav2d_v2" / "beta0.001-n2" / "seed1"
+    assert (run / ".hydra" / "overrides.yaml").exists() and (run / "eval.csv").exists()
+    assert not (run / ".hydra_pending").exists()
+    again = launch(*args, cwd=tmp_path)
+    assert again.returncode == 0 and again.stdout.count("skipped") == 8
+
+
+def test_a_run_directory_of_another_config_is_refused_by_launch(tmp_path):
+    common = ["budget=smoke", f"run_root={tmp_path}", "progress=false"]
+    assert launch(*common, cwd=tmp_path).returncode == 0
+    refused = launch(*common, "algo.reg=0.5", cwd=tmp_path)
+    assert refused.returncode != 0
+    assert "already holds a run of another configuration" in refused.stderr
+    assert "algo.reg: stored 0.005, requested 0.5" in refused.stderr
+
+
+def random_policy_return(env_id: str, episodes: int = 3) -> float:
+    env = make_env(env_id, seed=0)
+    returns = []
+    for _ in range(episodes):
+        env.reset()
+        total, done = 0.0, False
+        while not done:
+            _, r, terminated, truncated, _ = env.step(env.action_space.sample())
+            total, done = total + r, terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+def test_darc_with_rdr_learns_2dnav_v1(tmp_path):
+    """A short run must beat a uniformly random policy by a wide margin (random: about -2000)."""
+    done = launch("budget=demo", "budget.total_steps=3000", "budget.start_steps=1000", "budget.eval_every=500",
+                  "budget.final_window=1000", "budget.eval_episodes=1", "threads=1", f"run_root={tmp_path}",
+                  "progress=false", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    result = json.loads(next(tmp_path.rglob("result.json")).read_text())
+    random_return = random_policy_return("RDR/Nav2D-v1")
+    assert random_return < -1000
+    assert result["final_return"] > 0.2 * random_return  # at least 5x closer to the goal on average

@@ -1,0 +1,157 @@
+"""The shared loop and the run directory: determinism, resume, skip, refusal, failure, validation."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from helpers import compose_config
+
+import rdr.train as train
+from rdr.records import RunDirectory, RunDirectoryConflict
+from rdr.validation import ConfigError
+
+TIMING = ["wall_time_s", "env_steps_per_s"]
+
+
+def read_eval(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path / "eval.csv").drop(columns=TIMING)
+
+
+def digest(directory: Path) -> dict[str, str]:
+    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+def test_same_config_gives_identical_eval_csv(tiny, tmp_path):
+    cfg = tiny()
+    train.run(cfg, tmp_path / "a")
+    train.run(cfg, tmp_path / "b")
+    a, b = read_eval(tmp_path / "a"), read_eval(tmp_path / "b")
+    assert len(a) == 3 and list(a["step"]) == [100, 200, 300]
+    pd.testing.assert_frame_equal(a, b)
+    for name in ("phi_cosine", "action_distance", "dead_frac_0", "dead_frac_1"):
+        assert name in a.columns
+    result = json.loads((tmp_path / "a" / "result.json").read_text())
+    assert result["status"] == "completed" and result["steps"] == 300
+    assert result["final_return"] == pytest.approx(a["return_mean"].iloc[-1])
+    assert result["n_actors"] == 2 and result["config"]["algo"]["nu"] == 0.1
+    train_log = pd.read_csv(tmp_path / "a" / "train.csv")
+    assert {"critic_loss", "actor_loss", "rdr_loss"} <= set(train_log.columns)
+
+
+def test_evaluation_never_touches_training(tiny, tmp_path):
+    """Evaluation has its own env and RNGs: more evaluation episodes leave training unchanged."""
+    train.run(tiny("budget.eval_episodes=1"), tmp_path / "a")
+    train.run(tiny("budget.eval_episodes=3"), tmp_path / "b")
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a" / "train.csv"),
+                                  pd.read_csv(tmp_path / "b" / "train.csv"))
+    assert json.loads((tmp_path / "b" / "result.json").read_text())["steps"] == 300
+
+
+def test_completed_run_is_skipped_and_a_different_config_refused(tiny, tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    first = train.run(tiny(), run_dir)
+    before = digest(run_dir)
+    assert train.run(tiny(), run_dir) == first
+    assert "skipped" in capsys.readouterr().out
+    with pytest.raises(RunDirectoryConflict, match=r"algo.actor_lr: stored 0.001, requested 0.0005"):
+        train.run(tiny("algo.actor_lr=0.0005"), run_dir)
+    assert digest(run_dir) == before
+    # runtime-only keys do not make another experiment
+    assert train.run(tiny("threads=1"), run_dir) == first
+
+
+def test_interrupted_run_resumes_to_the_uninterrupted_result(tiny, tmp_path, monkeypatch):
+    cfg = tiny()
+    train.run(cfg, tmp_path / "whole")
+
+    original = train.Trainer.log_eval
+    def crash_at_second_eval(self, *args):
+        if self.progress.step == 200:
+            raise KeyboardInterrupt  # the process dies after the checkpoint at step 150
+        original(self, *args)
+
+    monkeypatch.setattr(train.Trainer, "log_eval", crash_at_second_eval)
+    with pytest.raises(KeyboardInterrupt):
+        train.run(cfg, tmp_path / "cut")
+    record = json.loads((tmp_path / "cut" / "result.json").read_text())
+    assert record["status"] == "failed" and "KeyboardInterrupt" in record["error"]
+    monkeypatch.setattr(train.Trainer, "log_eval", original)
+    train.run(cfg, tmp_path / "cut")
+    pd.testing.assert_frame_equal(read_eval(tmp_path / "whole"), read_eval(tmp_path / "cut"))
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "whole" / "train.csv"),
+                                  pd.read_csv(tmp_path / "cut" / "train.csv"))
+
+
+def test_failed_run_records_the_traceback(tiny, tmp_path, monkeypatch):
+    def explode(self, buffer):
+        raise RuntimeError("boom in update")
+
+    monkeypatch.setattr("rdr.algos.darc.DARC.update", explode)
+    with pytest.raises(RuntimeError, match="boom"):
+        train.run(tiny(), tmp_path)
+    record = json.loads((tmp_path / "result.json").read_text())
+    assert record["status"] == "failed" and "boom in update" in record["traceback"]
+
+
+class EndsAtSeven(gym.Env):
+    """Terminates on its 7th step; under a 5-step TimeLimit it is truncated instead."""
+
+    observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.full(2, self.t / 10, np.float32), 1.0, self.t == 7, False, {}
+
+
+gym.register("RDRTest/EndsAtSeven-v0", entry_point=EndsAtSeven)
+
+
+@pytest.mark.parametrize(("horizon", "not_done_at_episode_end"), [(10, 0.0), (5, 1.0)])
+def test_termination_masks_the_bootstrap_and_truncation_does_not(tiny, horizon, not_done_at_episode_end, tmp_path):
+    cfg = train.to_config(tiny("env.id=RDRTest/EndsAtSeven-v0", "env.task_mode=null",
+                               f"env.max_episode_steps={horizon}", "budget.total_steps=120",
+                               "budget.start_steps=100", "budget.eval_every=20", "budget.final_window=20"))
+    trainer = train.Trainer(cfg, 2, torch.device("cpu"), RunDirectory(tmp_path))
+    trainer.train()
+    length = min(horizon, 7)
+    not_done = trainer.buffer.data["not_done"][: trainer.buffer.size].numpy()
+    ends = np.arange(length - 1, len(not_done), length)
+    assert np.all(not_done[ends] == not_done_at_episode_end)
+    assert np.all(np.delete(not_done, ends) == 1.0)
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["beta=-0.1"], "beta=-0.1: must be >= 0"),
+    (["algo=td3", "beta=0.001"], "RDR compares an actor"),
+    (["n_actors=1"], "n_actors=1: darc takes 2 or more actors"),
+    (["algo=td3", "beta=0", "n_actors=2"], "td3 takes exactly 1 actors"),
+    (["budget.start_steps=300"], "budget.start_steps=300 must be below budget.total_steps=300"),
+    (["budget.eval_every=200"], "leaves no evaluation in the final window"),
+    (["device=cuda"], "sees no CUDA device"),
+    (["device=tpu"], "use auto, cpu, cuda or cuda:N"),
+    (["env.id=RDR/Nope-v0"], "unknown env id 'RDR/Nope-v0'"),
+    (["env.task_mode=sometimes"], "task_mode"),
+])
+def test_bad_input_is_refused_before_any_compute(tiny, tmp_path, overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        train.run(tiny(*overrides), tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_unknown_algorithm_lists_the_choices():
+    from hydra.errors import MissingConfigException
+
+    with pytest.raises(MissingConfigException, match="darc"):
+        compose_config("algo=nonsense")
