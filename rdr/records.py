@@ -4,6 +4,7 @@ result.json  status (running, completed, failed, diverged), final return, throug
 eval.csv     one row per evaluation
 train.csv    losses every `log_every` updates
 checkpoint.pt  the whole training state (see rdr/checkpoint.py)
+agent.pt     the trained agent's networks, written when the run completes
 
 Every whole-file write goes to a temporary file that is renamed over the old one, so a reader or a
 crash sees the old version or the new one, never half of either.
@@ -27,6 +28,7 @@ RESULT = "result.json"
 EVAL = "eval.csv"
 TRAIN = "train.csv"
 CHECKPOINT = "checkpoint.pt"
+AGENT = "agent.pt"
 HYDRA_DIR = ".hydra"
 HYDRA_PENDING = ".hydra_pending"
 
@@ -137,6 +139,7 @@ class RunDirectory:
         self.path = Path(path)
         self.result_path = self.path / RESULT
         self.checkpoint_path = self.path / CHECKPOINT
+        self.agent_path = self.path / AGENT
         self.eval_log = CsvLog(self.path / EVAL)
         self.train_log = CsvLog(self.path / TRAIN)
 

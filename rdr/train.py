@@ -292,6 +292,7 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
         directory.write_result(record)
         raise
     result = trainer.final_return()
+    checkpoint.save(directory.agent_path, trainer.agent.state_dict())
     record.update(status="completed", final_return=result, steps=trainer.progress.step,
                   wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
     directory.write_result(record)
