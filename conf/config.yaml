@@ -6,6 +6,8 @@ defaults:
   - budget: demo
   - optional algo_env: ${algo}_${env}
   - _self_
+  - experiment: null  # a paper grid, e.g. experiment=table3; after _self_ so it can set the sweep name
+  - override hydra/sweeper: union  # checks every job before any runs; unions of grids (hydra_plugins/)
 
 beta: 0.001        # weight of the RDR term; 0 = the base algorithm, untouched
 n_actors: null     # null = the algorithm's default (2 for double-actor methods, 1 for TD3/SAC)
@@ -15,6 +17,7 @@ threads: null      # torch intra-op threads; null = torch's default
 sweep: default     # names the directory runs/<sweep>/ that groups a sweep's runs
 run_root: runs
 progress: true     # progress bar on stderr
+keep_checkpoint: false  # keep checkpoint.pt and replay/ after completion (agent.pt is always kept)
 
 hydra:
   job:

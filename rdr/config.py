@@ -66,11 +66,12 @@ class Config:
     sweep: str = "default"
     run_root: str = "runs"
     progress: bool = True
+    keep_checkpoint: bool = False  # keep checkpoint.pt and the replay buffer after the run completes
 
 
 # Keys that change how a run executes but not what it computes; two configs that differ only here are
 # the same experiment, so a rerun with another device or thread count resumes instead of being refused.
-RUNTIME_KEYS = ("device", "threads", "progress", "run_root")
+RUNTIME_KEYS = ("device", "threads", "progress", "run_root", "keep_checkpoint")
 
 
 def actor_count(n_actors: int | None, default_actors: int) -> int:

@@ -3,7 +3,7 @@
 result.json  status (running, completed, failed, diverged), final return, throughput, versions, config
 eval.csv     one row per evaluation
 train.csv    losses every `log_every` updates
-checkpoint.pt  the whole training state (see rdr/checkpoint.py)
+checkpoint.pt  the whole training state (see rdr/checkpoint.py), with the replay buffer in replay/
 agent.pt     the trained agent's networks, written when the run completes
 
 Every whole-file write goes to a temporary file that is renamed over the old one, so a reader or a
@@ -24,20 +24,23 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from hydra.errors import CompactHydraException
+
 RESULT = "result.json"
 EVAL = "eval.csv"
 TRAIN = "train.csv"
 CHECKPOINT = "checkpoint.pt"
 AGENT = "agent.pt"
+REPLAY = "replay"
 HYDRA_DIR = ".hydra"
 HYDRA_PENDING = ".hydra_pending"
 
 
-class RunDirectoryConflict(RuntimeError):
+class RunDirectoryConflict(RuntimeError, CompactHydraException):
     """The directory already holds a run of another configuration."""
 
 
-class RunDirectoryBusy(RuntimeError):
+class RunDirectoryBusy(RuntimeError, CompactHydraException):
     """Another process is running this run right now."""
 
 
@@ -140,6 +143,7 @@ class RunDirectory:
         self.result_path = self.path / RESULT
         self.checkpoint_path = self.path / CHECKPOINT
         self.agent_path = self.path / AGENT
+        self.replay_path = self.path / REPLAY
         self.eval_log = CsvLog(self.path / EVAL)
         self.train_log = CsvLog(self.path / TRAIN)
 
@@ -178,6 +182,13 @@ class RunDirectory:
             for item in pending.iterdir():
                 item.unlink()
             pending.rmdir()
+
+    def remove_checkpoint(self) -> None:
+        self.checkpoint_path.unlink(missing_ok=True)
+        if self.replay_path.is_dir():
+            for item in self.replay_path.iterdir():
+                item.unlink()
+            self.replay_path.rmdir()
 
     def write_result(self, payload: dict) -> None:
         atomic_write_json(self.result_path, payload)

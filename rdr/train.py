@@ -10,6 +10,9 @@ from __future__ import annotations
 import logging
 import math
 import random
+import signal
+import sys
+import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -27,6 +30,7 @@ from rdr.algos import Agent, EnvSpec, agent_class
 from rdr.buffer import ReplayBuffer
 from rdr.config import RUNTIME_KEYS, Config, run_path
 from rdr.envs import make_env
+from rdr.envs.state import env_state, restore_env_state
 from rdr.records import RunDirectory, git_commit, package_versions
 from rdr.validation import ConfigError, validate
 
@@ -37,6 +41,50 @@ DIVERSITY_BATCH = 256
 
 class Diverged(RuntimeError):
     """A loss or parameter became NaN or infinite."""
+
+
+class CheckpointError(RuntimeError):
+    """The checkpoint could not be written."""
+
+
+class Preempted(BaseException):
+    """SIGTERM or SIGUSR1 arrived; a checkpoint was saved at `step`."""
+
+    def __init__(self, signum: int, step: int) -> None:
+        super().__init__(f"{signal.Signals(signum).name} at step {step}; checkpoint saved")
+        self.signum, self.step = signum, step
+
+
+class PreemptionGuard:
+    """Turns SIGTERM and SIGUSR1 (SLURM's preemption and time-limit warnings) into a flag the loop checks
+    after each step, so the checkpoint is taken between two steps, never in the middle of one."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self.previous: dict[int, object] = {}
+
+    def __enter__(self) -> PreemptionGuard:
+        if threading.current_thread() is threading.main_thread():  # handlers can only be set there
+            for signum in self.SIGNALS:
+                self.previous[signum] = signal.signal(signum, self._note)
+        return self
+
+    def _note(self, signum: int, frame: object) -> None:
+        self.signal = signum
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self.previous.items():
+            signal.signal(signum, handler)
+
+    def pass_on(self, signum: int) -> None:
+        """After the checkpoint: hand the signal to whoever handled it before (submitit requeues the job),
+        or end the process the way the signal would have."""
+        handler = self.previous.get(signum)
+        if callable(handler):
+            handler(signum, None)
+        raise SystemExit(128 + signum)
 
 
 def env_spec(env: gym.Env) -> EnvSpec:
@@ -97,20 +145,20 @@ class Trainer:
         self.last_eval = math.nan
 
     # ----- checkpointing ----------------------------------------------------------------------------
-    def state(self) -> dict:
+    def state(self, replay_manifest: dict) -> dict:
         p = self.progress
-        return {"agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(),
+        return {"agent": self.agent.state_dict(), "replay": replay_manifest,
                 "rng": checkpoint.rng_states(), "env": checkpoint.env_rng_state(self.env),
-                "eval_env": checkpoint.env_rng_state(self.eval_env),
-                "progress": {"step": p.step, "episode": p.episode},
-                "eval_rows": [list(r) for r in self.eval_rows], "diversity_states": self.diversity_states,
-                "obs": torch.as_tensor(self.obs)}
+                "env_state": env_state(self.env), "eval_env": checkpoint.env_rng_state(self.eval_env),
+                "progress": vars(p).copy(), "eval_rows": [list(r) for r in self.eval_rows],
+                "diversity_states": self.diversity_states, "obs": torch.as_tensor(self.obs)}
 
     def restore(self, state: dict) -> None:
         self.agent.load_state_dict(state["agent"])
-        self.buffer.load_state_dict(state["buffer"])
+        self.buffer.load(self.run_dir.replay_path, state["replay"])
         checkpoint.restore_rng_states(state["rng"])
         checkpoint.restore_env_rng_state(self.env, state["env"])
+        restore_env_state(self.env, state["env_state"])
         checkpoint.restore_env_rng_state(self.eval_env, state["eval_env"])
         self.progress = Progress(**state["progress"])
         self.eval_rows = [(int(s), float(r)) for s, r in state["eval_rows"]]
@@ -120,14 +168,22 @@ class Trainer:
             self.last_eval = self.eval_rows[-1][1]
 
     def save_checkpoint(self) -> None:
-        """Saved at episode boundaries only, where the environment's state is its reset RNG alone."""
-        checkpoint.save(self.run_dir.checkpoint_path, self.state())
+        """Write the whole state; the replay chunks first, then checkpoint.pt, which commits them.
+
+        Any failure (disk full, read-only directory) leaves the previous checkpoint intact."""
+        self.check_finite()
+        try:
+            manifest = self.buffer.save(self.run_dir.replay_path)
+            checkpoint.save(self.run_dir.checkpoint_path, self.state(manifest))
+        except OSError as err:
+            raise CheckpointError(f"could not write the checkpoint in {self.run_dir.path}: {err}; "
+                                  f"the previous checkpoint is intact") from err
+        ReplayBuffer.remove_unreferenced(self.run_dir.replay_path, manifest)
 
     # ----- the loop ---------------------------------------------------------------------------------
-    def train(self) -> None:
+    def train(self, stop: PreemptionGuard | None = None) -> None:
         b, p = self.budget, self.progress
         start_time, start_step = time.perf_counter(), p.step
-        checkpoint_due = (p.step // b.checkpoint_every + 1) * b.checkpoint_every
         bar = tqdm(total=b.total_steps, initial=p.step, disable=not self.cfg.progress, unit="step",
                    dynamic_ncols=True, mininterval=1.0, desc=f"{self.cfg.algo.name} {self.cfg.env.name}")
         while p.step < b.total_steps:
@@ -144,8 +200,7 @@ class Trainer:
                 logs = self.agent.update(self.buffer)
                 if logs and self.agent_updates % b.log_every == 0:
                     self.log_train(logs)
-            episode_over = terminated or truncated
-            if episode_over:
+            if terminated or truncated:
                 self.agent.on_episode_end(p.episode_return)
                 p.episode += 1
                 p.episode_return, p.episode_steps = 0.0, 0
@@ -158,10 +213,11 @@ class Trainer:
                 bar.set_postfix(eval=f"{self.last_eval:.2f}", refresh=False)
             if p.step % 100 == 0 or p.step == b.total_steps:
                 bar.update(p.step - bar.n)
-            if episode_over and p.step >= checkpoint_due:
-                self.check_finite()
+            if p.step % b.checkpoint_every == 0 and p.step < b.total_steps:
                 self.save_checkpoint()
-                checkpoint_due = (p.step // b.checkpoint_every + 1) * b.checkpoint_every
+            if stop is not None and stop.signal is not None:
+                self.save_checkpoint()
+                raise Preempted(stop.signal, p.step)
         bar.close()
         self.wall_time = time.perf_counter() - start_time
         self.steps_per_second = (p.step - start_step) / max(self.wall_time, 1e-9)
@@ -280,25 +336,41 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
         directory.eval_log.remove()
         directory.train_log.remove()
     directory.write_result(record)
-    try:
-        trainer.train()
-    except Diverged as err:
-        record.update(status="diverged", error=str(err), steps=trainer.progress.step, finished_at=_now())
-        directory.write_result(record)
-        raise
-    except BaseException as err:  # KeyboardInterrupt included: the record must say the run did not finish
-        record.update(status="failed", error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
-                      steps=trainer.progress.step, finished_at=_now())
-        directory.write_result(record)
-        raise
+    with PreemptionGuard() as guard:
+        try:
+            trainer.train(stop=guard)
+        except Preempted as stop:
+            record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
+            _write_final_record(directory, record)
+            print(f"{stop}: rerun the same command to resume {directory.path}")
+            guard.pass_on(stop.signum)
+        except Diverged as err:
+            record.update(status="diverged", error=str(err), steps=trainer.progress.step, finished_at=_now())
+            _write_final_record(directory, record)
+            raise
+        except BaseException as err:  # KeyboardInterrupt included: the record must say the run did not finish
+            record.update(status="failed", error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
+                          steps=trainer.progress.step, finished_at=_now())
+            _write_final_record(directory, record)
+            raise
     result = trainer.final_return()
     checkpoint.save(directory.agent_path, trainer.agent.state_dict())
     record.update(status="completed", final_return=result, steps=trainer.progress.step,
                   wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
     directory.write_result(record)
+    if not cfg.keep_checkpoint:
+        directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
     print(f"final return {result:.3f}  ({cfg.algo.name} on {cfg.env.name}, beta={cfg.beta}, "
           f"{n_actors} actor(s), seed {cfg.seed})\nrun directory: {directory.path}")
     return result
+
+
+def _write_final_record(directory: RunDirectory, record: dict) -> None:
+    """Record how the run ended; if even that fails (disk full), say so without hiding the first error."""
+    try:
+        directory.write_result(record)
+    except OSError as err:
+        print(f"could not update {directory.result_path}: {err}", file=sys.stderr)
 
 
 def _now() -> str:

@@ -4,14 +4,16 @@ what is allowed."""
 from __future__ import annotations
 
 import torch
+from hydra.errors import CompactHydraException
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from rdr.algos import agent_class
 from rdr.config import BudgetConfig, Config, actor_count
 from rdr.envs import validate_env
 
 
-class ConfigError(ValueError):
-    """A configuration value that no run can use."""
+class ConfigError(ValueError, CompactHydraException):
+    """A configuration value that no run can use (Hydra prints it as a message, without a traceback)."""
 
 
 def _require(ok: bool, message: str) -> None:
@@ -82,3 +84,11 @@ def validate(cfg: Config) -> tuple[int, torch.device]:
     _require(cfg.env.max_episode_steps is None or cfg.env.max_episode_steps >= 1,
              f"env.max_episode_steps={cfg.env.max_episode_steps}: must be >= 1 or null")
     return n_actors, resolve_device(cfg.device)
+
+
+def check_composed(cfg: DictConfig) -> None:
+    """Validate a config as Hydra composes it for one job (the sweeper checks every job this way)."""
+    task = cfg.copy()
+    with open_dict(task):
+        task.pop("hydra", None)
+    validate(OmegaConf.to_object(task))

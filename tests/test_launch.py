@@ -117,3 +117,11 @@ def test_darc_with_rdr_learns_2dnav_v1(tmp_path):
     random_return = random_policy_return("RDR/Nav2D-v1")
     assert random_return < -1000
     assert result["final_return"] > 0.2 * random_return  # at least 5x closer to the goal on average
+
+
+def test_a_sweep_with_one_bad_job_runs_nothing(tmp_path):
+    refused = launch("-m", "algo=darc,td3", "beta=0,0.001", "budget=smoke", f"run_root={tmp_path}", cwd=tmp_path)
+    assert refused.returncode != 0
+    assert "1 of 4 jobs of this sweep are invalid; nothing was run" in refused.stderr
+    assert "algo=td3 beta=0.001" in refused.stderr and "RDR compares an actor" in refused.stderr
+    assert not list(tmp_path.rglob("result.json"))

@@ -48,6 +48,15 @@ class _PointNavEnv(gym.Env[np.ndarray, np.ndarray]):
         parts = [self._pos, self.task.current] if self.task.observed else [self._pos]
         return np.concatenate(parts).astype(np.float32)
 
+    @property
+    def position(self) -> np.ndarray:
+        return self._pos.copy()
+
+    @position.setter
+    def position(self, value: np.ndarray) -> None:
+        """Set where the point is (checkpoint restore, perturbed starts)."""
+        self._pos = np.asarray(value, dtype=np.float64).copy()
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         self.task.on_reset(self.np_random)

@@ -79,6 +79,13 @@ class TaskSource:
         """Whether the task must be appended to the observation (it changes between episodes)."""
         return self.mode == "per_episode"
 
+    def snapshot(self) -> np.ndarray | None:
+        """The current task, for a checkpoint (None before the first reset of a random mode)."""
+        return None if self._current is None else self._current.copy()
+
+    def restore(self, current: np.ndarray | None) -> None:
+        self._current = None if current is None else np.asarray(current, dtype=np.float64)
+
     def on_reset(self, np_random: np.random.Generator) -> np.ndarray:
         if self.mode == "per_episode" or self._current is None:
             self._current = self._sample(np_random)

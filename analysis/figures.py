@@ -1,0 +1,136 @@
+"""Figures 3-5 and the actor-diversity curves, as matplotlib Figures (no pyplot, no global state).
+
+Every curve or point is the mean over the seeds of the completed runs, and the band is the sample
+standard deviation (ddof = 1) over those seeds, as in the paper's captions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from analysis.grids import (
+    PAPER_N_ACTORS,
+    ActorCountSpec,
+    CurveFigureSpec,
+    GridMismatchError,
+    algo_label,
+    check_overlap,
+    env_label,
+    method_label,
+)
+from analysis.runs import Run, eval_frame
+from analysis.stats import DDOF, summarize
+
+DIVERSITY_METRICS = {
+    "phi_cosine": "mean pairwise cosine of actor representations",
+    "action_distance": "mean pairwise L2 distance of actions",
+}
+_COLORS = {False: "C0", True: "C3"}  # baseline, with RDR
+
+
+def _band(ax: Axes, x: np.ndarray, mean: np.ndarray, std: np.ndarray, label: str, color: str, marker: str = "") -> None:
+    ax.plot(x, mean, color=color, label=label, marker=marker)
+    ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
+
+
+def _legend_or_empty(ax: Axes) -> None:
+    if ax.lines:
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "no completed runs", ha="center", va="center", transform=ax.transAxes)
+
+
+def _curve_panel(ax: Axes, frame: pd.DataFrame, algo: str, env: str, betas: Sequence[float]) -> None:
+    n_actors = PAPER_N_ACTORS.get(algo)
+    for beta in betas:
+        sel = frame[(frame.algo == algo) & (frame.env == env) & (frame.beta == beta) & (frame.n_actors == n_actors)]
+        if sel.empty:
+            continue
+        by_step = sel.groupby("step")["value"]
+        std = by_step.std(ddof=DDOF).fillna(0.0)
+        _band(
+            ax,
+            by_step.mean().index.to_numpy(),
+            by_step.mean().to_numpy(),
+            std.to_numpy(),
+            method_label(algo, beta),
+            _COLORS[beta > 0],
+        )
+    ax.set_title(f"{algo_label(algo)} · {env_label(env)}", fontsize=9)
+    ax.set_xlabel("environment steps")
+    _legend_or_empty(ax)
+
+
+def curve_grid(
+    runs: Sequence[Run], algos: Sequence[str], envs: Sequence[str], beta: float, column: str, ylabel: str
+) -> Figure:
+    """One panel per (algorithm row, task column): ``column`` of eval.csv over training, X against Ours+X."""
+    frame = eval_frame([r for r in runs if r.status == "completed"], column)
+    fig = Figure(figsize=(3.2 * len(envs), 2.6 * len(algos)), layout="constrained")
+    axes = fig.subplots(len(algos), len(envs), squeeze=False)
+    for i, algo in enumerate(algos):
+        for j, env in enumerate(envs):
+            _curve_panel(axes[i][j], frame, algo, env, (0.0, beta))
+            axes[i][j].set_ylabel(ylabel if j == 0 else "")
+    return fig
+
+
+def learning_curves(runs: Sequence[Run], spec: CurveFigureSpec) -> Figure:
+    """Figures 3 and 4: evaluation return over training."""
+    check_overlap(f"figure {spec.number}", spec.cells(), {r.key for r in runs})
+    fig = curve_grid(runs, spec.algos, spec.envs, spec.beta, "return_mean", "episode return")
+    fig.suptitle(f"Fig. {spec.number} (reproduction): episode return, mean ± std over seeds")
+    return fig
+
+
+def diversity_curves(runs: Sequence[Run], metric: str, beta: float) -> Figure:
+    """Beyond the paper: a logged diversity metric over training for every multi-actor (algo, task) found."""
+    multi = [r for r in runs if r.n_actors > 1 and r.n_actors == PAPER_N_ACTORS.get(r.algo)]
+    if not multi or eval_frame(multi, metric).empty:
+        raise GridMismatchError(f"no multi-actor run (at the paper's actor count) has logged {metric}")
+    algos = sorted({r.algo for r in multi})
+    envs = sorted({r.env for r in multi})
+    fig = curve_grid(multi, algos, envs, beta, metric, metric)
+    fig.suptitle(f"Actor diversity: {DIVERSITY_METRICS.get(metric, metric)}, mean ± std over seeds")
+    return fig
+
+
+def actor_count(runs: Sequence[Run], spec: ActorCountSpec) -> Figure:
+    """Figure 5: final return against the number of actors, one panel per task."""
+    check_overlap(f"figure {spec.number}", spec.cells(), {r.key for r in runs})
+    completed = [r for r in runs if r.status == "completed"]
+    fig = Figure(figsize=(4.0 * len(spec.envs), 3.2), layout="constrained")
+    axes = fig.subplots(1, len(spec.envs), squeeze=False)[0]
+    for ax, env in zip(axes, spec.envs, strict=True):
+        for k, algo in enumerate(spec.algos):
+            for beta in (0.0, spec.beta):
+                points = []
+                for n in spec.n_actors:
+                    s = summarize([r.final_return for r in completed if r.key == (algo, env, beta, n)])
+                    if s.n:
+                        points.append((n, s.mean, 0.0 if np.isnan(s.std) else s.std))
+                if points:
+                    x, mean, std = map(np.array, zip(*points, strict=True))
+                    _band(ax, x, mean, std, method_label(algo, beta), f"C{2 * k + (beta > 0)}", marker="o")
+        ax.set_title(env_label(env))
+        ax.set_xlabel("number of actors")
+        ax.set_xticks(spec.n_actors)
+        ax.set_ylabel("final return")
+        _legend_or_empty(ax)
+    fig.suptitle(f"Fig. {spec.number} (reproduction): final return against the number of actors")
+    return fig
+
+
+def save_figure(fig: Figure, out_dir: Path, stem: str) -> list[Path]:
+    """Write ``stem``.png and ``stem``.pdf under ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.pdf"]
+    for path in paths:
+        fig.savefig(path, dpi=150)
+    return paths

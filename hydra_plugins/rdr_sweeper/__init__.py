@@ -1,0 +1,1 @@
+"""The union-of-grids sweeper (see union_sweeper.py)."""

@@ -1,0 +1,83 @@
+"""A Hydra sweeper that launches the union of several Cartesian grids.
+
+Hydra's BasicSweeper sweeps one Cartesian product. The paper's Tables I and II need a union: the
+multi-actor methods at beta 0 and 0.001, but TD3 and SAC (one actor, no RDR) at beta 0 only. Select it
+with `override /hydra/sweeper: union` and list the grids:
+
+    hydra:
+      sweeper:
+        params: {env: "hopper,walker2d", seed: "range(5)"}   # shared by every grid
+        grids:
+          - {algo: "darc,cal", beta: "0,0.001"}
+          - {algo: "td3,sac", beta: "0"}
+
+Each grid is swept as BasicSweeper sweeps `params`: params, then the grid, then the command line (a key
+given later replaces it). Jobs that two grids share run once. With no grids it is the BasicSweeper.
+
+Before the first job starts, every job's config is composed and checked by rdr.validation, so a bad value
+anywhere in a sweep (a negative beta, TD3 with RDR, an actor count an algorithm cannot take) is refused
+before any compute, with the job's overrides in the message. This is the platform's default sweeper.
+Hydra only instantiates plugins from the hydra_plugins package, which is why this lives here.
+"""
+
+# No `from __future__ import annotations`: Hydra's plugin scanner runs this module before it is in
+# sys.modules, where dataclasses would look string annotations up.
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.config_store import ConfigStore
+from hydra.core.override_parser.overrides_parser import OverridesParser
+
+
+@dataclass
+class UnionSweeperConf:
+    _target_: str = "hydra_plugins.rdr_sweeper.union_sweeper.UnionSweeper"
+    max_batch_size: Optional[int] = None  # noqa: UP045 (OmegaConf 2.3 reads typing.Optional)
+    params: Optional[dict[str, str]] = None  # noqa: UP045
+    grids: list[dict[str, Any]] = field(default_factory=list)  # values: sweep strings or scalars
+
+
+ConfigStore.instance().store(group="hydra/sweeper", name="union", node=UnionSweeperConf, provider="rdr")
+
+
+class UnionSweeper(BasicSweeper):
+    def __init__(self, max_batch_size: Optional[int], params: Any = None, grids: Any = None) -> None:  # noqa: UP045
+        super().__init__(max_batch_size=max_batch_size, params=params)
+        self.grids = [dict(grid) for grid in grids or []] or [{}]
+        self._jobs: list[list[str]] = []
+
+    def expand(self, arguments: list[str]) -> list[list[str]]:
+        """The override lists of every job, in grid order, without repeats."""
+        parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
+        jobs, seen = [], set()
+        for grid in self.grids:
+            lines = [f"{key}={value}" for key, value in {**self.params, **grid}.items()] + list(arguments)
+            (batch,) = BasicSweeper.split_arguments(parser.parse_overrides(lines), None)
+            for job in batch:
+                if frozenset(job) not in seen:
+                    seen.add(frozenset(job))
+                    jobs.append(job)
+        return jobs
+
+    def sweep(self, arguments: list[str]):
+        self._jobs = self.expand(arguments)
+        self.check_jobs(self._jobs)
+        return super().sweep(arguments)
+
+    def check_jobs(self, jobs: list[list[str]]) -> None:
+        from rdr.validation import ConfigError, check_composed  # the training side owns what is valid
+
+        problems = []
+        for job in jobs:
+            cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(job))
+            try:
+                check_composed(cfg)
+            except ConfigError as err:
+                problems.append(f"  {' '.join(job)}\n    {err}")
+        if problems:
+            raise ConfigError(f"{len(problems)} of {len(jobs)} jobs of this sweep are invalid; nothing was run:\n"
+                              + "\n".join(problems))
+
+    def split_arguments(self, overrides, max_batch_size):  # called by BasicSweeper.sweep in place of its own
+        return list(self.split_overrides_to_chunks(self._jobs, max_batch_size))

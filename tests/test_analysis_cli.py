@@ -1,0 +1,95 @@
+"""python -m analysis: every subcommand on a small synthetic sweep, and its error messages."""
+
+import io
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+from test_analysis_helpers import seed_values, write_run
+
+from analysis.cli import main
+
+
+@pytest.fixture
+def sweep(tmp_path):
+    """Table III's CAL rows on 2DNav-v1 (5 seeds), one failed and one running DARC run."""
+    root = tmp_path / "runs" / "table3"
+    for beta, mean in [(0.01, -17.0), (0.001, -8.0), (0.0001, -13.0)]:
+        for seed, value in enumerate(seed_values(mean, 0.5)):
+            write_run(root, "cal", "nav2d_v1", beta, seed, final=value)
+    write_run(root, "darc", "ant_nav", 0.01, 0, final=None, status="failed", error="RuntimeError: CUDA OOM\nmore")
+    write_run(root, "darc", "ant_nav", 0.01, 1, final=-20.0, status="running")
+    return root
+
+
+def test_table_markdown(sweep, capsys):
+    assert main(["table", "3", str(sweep)]) == 0
+    out = capsys.readouterr().out
+    assert "| 0.001 (CAL) | **-8.000 ± 0.791**† | – (0/5) |" not in out  # empty cells show the dash only
+    assert "| 0.001 (CAL) | **-8.000 ± 0.791**† | – |" in out
+    assert "1 failed, 1 running runs" in out
+
+
+def test_table_csv_to_file_with_paper(sweep, tmp_path, capsys):
+    out = tmp_path / "t3.csv"
+    assert main(["table", "3", str(sweep), "--format", "csv", "--out", str(out), "--compare-paper"]) == 0
+    frame = pd.read_csv(out)
+    row = frame[(frame.row == "0.001 (CAL)") & (frame.env == "nav2d_v1")].iloc[0]
+    assert (row["n"], row["mean"], row["paper_mean"]) == (5, -8.0, -7.960)
+    assert row.delta_paper_std == pytest.approx((-8.0 + 7.960) / 0.648)
+    assert "note:" in capsys.readouterr().err
+
+
+def test_table_latex(sweep, capsys):
+    assert main(["table", "3", str(sweep), "--format", "latex"]) == 0
+    assert r"\mathbf{-8.000 \pm 0.791}^{\dagger}" in capsys.readouterr().out
+
+
+def test_no_runs_is_an_error_that_says_where_it_looked(tmp_path, capsys):
+    assert main(["table", "3", str(tmp_path / "nowhere")]) == 1
+    assert "nowhere (does not exist)" in capsys.readouterr().err
+
+
+def test_table_of_another_grid_says_what_it_found(sweep, capsys):
+    assert main(["table", "1", str(sweep)]) == 1
+    err = capsys.readouterr().err
+    assert "table 1 needs:" in err and "cal on nav2d_v1: beta 0.0001, 0.001, 0.01; n_actors 2" in err
+
+
+def test_status_counts_and_errors(sweep, capsys):
+    assert main(["status", str(sweep)]) == 0
+    out = capsys.readouterr().out
+    assert "| cal | nav2d_v1 | 0.001 | 2 | 5 | 0 | 0 | 0 | 0 | 0,1,2,3,4 |" in out
+    assert "| darc | ant_nav | 0.01 | 2 | 0 | 1 | 0 | 1 | 0 | 0,1 |" in out
+    assert "17 runs: 15 completed, 1 running, 0 interrupted, 1 failed, 0 diverged; 0 unreadable" in out
+    assert "failed: " in out and "seed0: RuntimeError: CUDA OOM" in out and "more" not in out
+
+
+def test_summary_by(sweep, capsys):
+    assert main(["summary", str(sweep), "--by", "algo,beta", "--format", "csv"]) == 0
+    frame = pd.read_csv(io.StringIO(capsys.readouterr().out))
+    assert list(frame.columns) == ["algo", "beta", "runs", "mean", "std", "min", "max"]
+    assert frame.to_dict("list")["mean"] == [-13.0, -8.0, -17.0]
+    assert set(frame["runs"]) == {5}
+    assert main(["summary", str(sweep), "--by", "colour"]) == 1
+    assert "cannot group by ['colour']" in capsys.readouterr().err
+
+
+def test_aggregate_and_figure_write_their_outputs(tmp_path, capsys):
+    root = tmp_path / "runs"
+    for seed in range(3):
+        write_run(root, "cal", "nav2d_v1", 0.0, seed, final=-14.0 + seed)
+        write_run(root, "cal", "nav2d_v1", 0.001, seed, final=-8.0 + seed)
+    assert main(["aggregate", "2", str(root), "--reps", "100"]) == 0
+    out = capsys.readouterr().out
+    assert "| CAL | 1 |" in out and "1.000 [1.000, 1.000] |" in out
+    assert main(["figure", "5", str(root), "--out", str(tmp_path / "fig")]) == 0
+    assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == ["fig5.pdf", "fig5.png"]
+    assert main(["figure", "diversity", str(root), "--out", str(tmp_path / "fig")]) == 0
+    assert (tmp_path / "fig" / "diversity_action_distance.pdf").exists()
+
+
+def test_python_dash_m(sweep):
+    done = subprocess.run([sys.executable, "-m", "analysis", "status", str(sweep)], capture_output=True, text=True)
+    assert done.returncode == 0 and "15 completed" in done.stdout

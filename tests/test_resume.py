@@ -1,0 +1,151 @@
+"""Crash safety: a run killed at any point resumes to exactly the uninterrupted result (on CPU);
+preemption signals checkpoint first; a failed checkpoint write leaves the previous one intact."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+import rdr.buffer
+import rdr.train as train
+from rdr.train import CheckpointError
+
+ROOT = Path(__file__).resolve().parents[1]
+TIMING = ["wall_time_s", "env_steps_per_s"]
+# 2DNav-v2 with 80-step episodes: checkpoints (every 130 steps) fall mid-episode.
+RUN = ["env=nav2d_v2", "env.max_episode_steps=80", "budget=smoke", "budget.total_steps=650", "budget.start_steps=100",
+       "budget.eval_every=130", "budget.final_window=260", "budget.eval_episodes=1", "budget.checkpoint_every=130",
+       "algo.hidden=[32,32]", "algo.batch_size=32", "threads=1", "progress=false"]
+
+
+def launch(run_root: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(ROOT / "launch.py"), *RUN, f"run_root={run_root}", *extra],
+                            cwd=run_root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def run_dir(run_root: Path) -> Path:
+    return run_root / "default" / "darc" / "nav2d_v2" / "beta0.001-n2" / "seed0"
+
+
+def wait_for_checkpoint(path: Path, proc: subprocess.Popen, timeout: float = 300) -> None:
+    deadline = time.time() + timeout
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline, "no checkpoint appeared"
+        time.sleep(0.05)
+
+
+def read_eval(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path / "eval.csv").drop(columns=TIMING)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("whole")
+    proc = launch(root)
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-2000:]
+    return run_dir(root)
+
+
+def test_sigkill_after_a_checkpoint_then_rerun_equals_the_uninterrupted_run(uninterrupted, tmp_path):
+    proc = launch(tmp_path)
+    wait_for_checkpoint(run_dir(tmp_path) / "checkpoint.pt", proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert json.loads((run_dir(tmp_path) / "result.json").read_text())["status"] == "running"
+    resumed = launch(tmp_path)
+    out, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, err[-2000:]
+    assert "resuming" in out
+    pd.testing.assert_frame_equal(read_eval(uninterrupted), read_eval(run_dir(tmp_path)))
+    pd.testing.assert_frame_equal(pd.read_csv(uninterrupted / "train.csv"),
+                                  pd.read_csv(run_dir(tmp_path) / "train.csv"))
+    assert not (run_dir(tmp_path) / "checkpoint.pt").exists() and (run_dir(tmp_path) / "agent.pt").exists()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGUSR1])
+def test_preemption_signal_checkpoints_then_exits_and_the_rerun_resumes(uninterrupted, tmp_path, signum):
+    proc = launch(tmp_path)
+    wait_for_checkpoint(run_dir(tmp_path) / "checkpoint.pt", proc)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode != 0
+    record = json.loads((run_dir(tmp_path) / "result.json").read_text())
+    assert record["status"] == "interrupted" and signal.Signals(signum).name in record["error"]
+    resumed = launch(tmp_path)
+    out, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, err[-2000:]
+    pd.testing.assert_frame_equal(read_eval(uninterrupted), read_eval(run_dir(tmp_path)))
+
+
+def test_incremental_checkpoints_write_only_the_changed_replay_chunks(tiny, tmp_path, monkeypatch):
+    monkeypatch.setattr(rdr.buffer, "CHUNK", 64)
+    written = []
+    original = torch.save
+    monkeypatch.setattr(torch, "save", lambda obj, f, *a, **k: (written.append(str(f)), original(obj, f, *a, **k)))
+    cfg = train.to_config(tiny("keep_checkpoint=true"))
+    train.run(cfg, tmp_path)
+    chunk_writes = [w for w in written if "chunk" in w]
+    # 300 steps, checkpoints at 100 and 200: chunks 0-1 (rows 0-99), then 1-3 (rows 64-199); never all again.
+    assert len(chunk_writes) == 2 + 3
+    manifest = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["replay"]
+    assert sorted(os.listdir(tmp_path / "replay")) == sorted(manifest["chunks"].values())
+
+
+def test_a_failed_checkpoint_write_keeps_the_previous_checkpoint(tiny, tmp_path, monkeypatch):
+    cfg = train.to_config(tiny("keep_checkpoint=true", "budget.checkpoint_every=100"))
+    calls = {"n": 0}
+    original = train.checkpoint.save
+
+    def disk_full_on_second(path, state):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise OSError(28, "No space left on device")
+        original(path, state)
+
+    monkeypatch.setattr(train.checkpoint, "save", disk_full_on_second)
+    with pytest.raises(CheckpointError, match="No space left on device; the previous checkpoint is intact"):
+        train.run(cfg, tmp_path)
+    record = json.loads((tmp_path / "result.json").read_text())
+    assert record["status"] == "failed" and "No space left" in record["error"]
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert state["progress"]["step"] == 100
+    monkeypatch.setattr(train.checkpoint, "save", original)
+    train.run(cfg, tmp_path)  # the rerun resumes from step 100 and completes
+    assert json.loads((tmp_path / "result.json").read_text())["status"] == "completed"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories; covered by the ENOSPC test")
+def test_read_only_run_directory_fails_clearly(tiny, tmp_path):
+    cfg = train.to_config(tiny())
+    train.run(cfg, tmp_path / "run")
+    os.chmod(tmp_path / "run", 0o555)
+    try:
+        with pytest.raises(OSError):
+            train.run(train.to_config(tiny("seed=1")), tmp_path / "run")
+    finally:
+        os.chmod(tmp_path / "run", 0o755)
+
+
+def test_non_finite_loss_stops_the_run_as_diverged(tiny, tmp_path, monkeypatch):
+    original = train.Trainer.log_train
+
+    def poison(self, logs):
+        if self.progress.step >= 160:
+            logs = {**logs, "critic_loss": torch.tensor(float("nan"))}
+        original(self, logs)
+
+    monkeypatch.setattr(train.Trainer, "log_train", poison)
+    with pytest.raises(train.Diverged, match="critic_loss became nan at step 160"):
+        train.run(train.to_config(tiny("budget.checkpoint_every=100")), tmp_path)
+    record = json.loads((tmp_path / "result.json").read_text())
+    assert record["status"] == "diverged" and "critic_loss" in record["error"]
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["progress"]["step"] == 100
