@@ -7,6 +7,7 @@ defaults:
   - optional algo_env: ${algo}_${env}
   - _self_
   - experiment: null  # a paper grid, e.g. experiment=table3; after _self_ so it can set the sweep name
+  - launcher: null    # local (joblib, one job per core), slurm, submitit_local; null = one job after another
   - override hydra/sweeper: union  # checks every job before any runs; unions of grids (hydra_plugins/)
 
 beta: 0.001        # weight of the RDR term; 0 = the base algorithm, untouched
@@ -22,11 +23,18 @@ keep_checkpoint: false  # keep checkpoint.pt and replay/ after completion (agent
 hydra:
   job:
     chdir: false
+    config:
+      override_dirname:
+        # Keys already in the run path, or that do not change what a run computes. Any other override
+        # (algo.nu=0.2, budget.total_steps=3000) becomes a path segment, so sweeping it gives each value
+        # its own run directory.
+        exclude_keys: [algo, env, beta, n_actors, seed, budget, sweep, run_root, device, threads, progress,
+                       keep_checkpoint, experiment, launcher]
   # Hydra writes its .hydra files here first; the run moves them to .hydra only once it has checked that
   # the directory holds no other experiment, so a refused rerun never overwrites a record.
   output_subdir: .hydra_pending
   run:
-    dir: ${run_root}/${sweep}/${rdr_run_path:${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed}}
+    dir: ${run_root}/${sweep}/${rdr_run_path:${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed},${hydra.job.override_dirname}}
   sweep:
     dir: ${run_root}/${sweep}
-    subdir: ${rdr_run_path:${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed}}
+    subdir: ${rdr_run_path:${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed},${hydra.job.override_dirname}}

@@ -7,6 +7,7 @@ Hydra's ConfigStore and registers the resolvers the run-directory template uses.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -78,9 +79,19 @@ def actor_count(n_actors: int | None, default_actors: int) -> int:
     return default_actors if n_actors is None else n_actors
 
 
-def run_path(algo: str, env: str, beta: float, n_actors: int | None, default_actors: int, seed: int) -> str:
-    """The run directory below the sweep, derived from the config so a rerun finds its own runs."""
-    return f"{algo}/{env}/beta{beta}-n{actor_count(n_actors, default_actors)}/seed{seed}"
+def run_path(algo: str, env: str, beta: float, n_actors: int | None, default_actors: int, seed: int,
+             other_overrides: str = "") -> str:
+    """The run directory below the sweep, derived from the config so a rerun finds its own runs.
+
+    `other_overrides` is Hydra's override_dirname of every other command-line override (for example
+    "algo.nu=0.2"): it becomes one more path segment, so a sweep over any key gives each value its own run."""
+    extra = f"{other_overrides.replace('/', '-')}/" if other_overrides else ""
+    return f"{algo}/{env}/beta{beta}-n{actor_count(n_actors, default_actors)}/{extra}seed{seed}"
+
+
+def cpu_count() -> int:
+    """Cores this process may use (the affinity mask, which SLURM and taskset narrow), not the machine's."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def register() -> None:
@@ -95,3 +106,4 @@ def register() -> None:
     cs.store(group="env", name="env_schema", node=EnvConfig)
     cs.store(group="budget", name="budget_schema", node=BudgetConfig)
     OmegaConf.register_new_resolver("rdr_run_path", run_path, replace=True)
+    OmegaConf.register_new_resolver("rdr_cpu_count", cpu_count, replace=True)

@@ -48,7 +48,7 @@ class CheckpointError(RuntimeError):
 
 
 class Preempted(BaseException):
-    """SIGTERM or SIGUSR1 arrived; a checkpoint was saved at `step`."""
+    """A preemption signal arrived; a checkpoint was saved at `step`."""
 
     def __init__(self, signum: int, step: int) -> None:
         super().__init__(f"{signal.Signals(signum).name} at step {step}; checkpoint saved")
@@ -56,10 +56,10 @@ class Preempted(BaseException):
 
 
 class PreemptionGuard:
-    """Turns SIGTERM and SIGUSR1 (SLURM's preemption and time-limit warnings) into a flag the loop checks
-    after each step, so the checkpoint is taken between two steps, never in the middle of one."""
+    """Turns SIGTERM, SIGUSR1 and SIGUSR2 (SLURM's preemption and time-limit warnings; submitit uses USR2)
+    into a flag the loop checks after each step, so the checkpoint is taken between two steps."""
 
-    SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
+    SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
 
     def __init__(self) -> None:
         self.signal: int | None = None
@@ -326,31 +326,29 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
               "torch_threads": torch.get_num_threads(), "versions": package_versions(),
               "git_commit": git_commit(), "started_at": _now(), "finished_at": None,
               "identity": identity, "config": OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)}
-    trainer = Trainer(cfg, n_actors, device, directory)
-    if directory.checkpoint_path.exists():
-        trainer.restore(checkpoint.load(directory.checkpoint_path))
-        for csv_log in (directory.eval_log, directory.train_log):
-            csv_log.trim_after(trainer.progress.step)
-        print(f"resuming {directory.path} from step {trainer.progress.step}")
-    else:
-        directory.eval_log.remove()
-        directory.train_log.remove()
     directory.write_result(record)
+    trainer: Trainer | None = None
     with PreemptionGuard() as guard:
         try:
+            trainer = Trainer(cfg, n_actors, device, directory)
+            if directory.checkpoint_path.exists():
+                trainer.restore(checkpoint.load(directory.checkpoint_path))
+                for csv_log in (directory.eval_log, directory.train_log):
+                    csv_log.trim_after(trainer.progress.step)
+                print(f"resuming {directory.path} from step {trainer.progress.step}")
+            else:
+                directory.eval_log.remove()
+                directory.train_log.remove()
             trainer.train(stop=guard)
         except Preempted as stop:
             record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
             _write_final_record(directory, record)
             print(f"{stop}: rerun the same command to resume {directory.path}")
             guard.pass_on(stop.signum)
-        except Diverged as err:
-            record.update(status="diverged", error=str(err), steps=trainer.progress.step, finished_at=_now())
-            _write_final_record(directory, record)
-            raise
         except BaseException as err:  # KeyboardInterrupt included: the record must say the run did not finish
-            record.update(status="failed", error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
-                          steps=trainer.progress.step, finished_at=_now())
+            status = "diverged" if isinstance(err, Diverged) else "failed"
+            record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
+                          steps=trainer.progress.step if trainer else 0, finished_at=_now())
             _write_final_record(directory, record)
             raise
     result = trainer.final_return()

@@ -3,13 +3,16 @@ what is allowed."""
 
 from __future__ import annotations
 
+import functools
+import json
+
 import torch
 from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from rdr.algos import agent_class
 from rdr.config import BudgetConfig, Config, actor_count
-from rdr.envs import validate_env
+from rdr.envs import make_env, validate_env
 
 
 class ConfigError(ValueError, CompactHydraException):
@@ -36,6 +39,13 @@ def resolve_device(requested: str) -> torch.device:
         _require(device.index is None or device.index < count,
                  f"device={requested!r}, but only {count} CUDA device(s) are visible")
     return device
+
+
+@functools.lru_cache(maxsize=64)
+def _env_builds(env_id: str, task_mode: str | None, kwargs_json: str) -> None:
+    """Build the env once: its constructor checks the option values (a goal out of reach, say). Cached, so
+    a sweep's pre-check builds each distinct task once."""
+    make_env(env_id, 0, None, task_mode, **json.loads(kwargs_json)).close()
 
 
 def check_budget(b: BudgetConfig) -> None:
@@ -79,6 +89,7 @@ def validate(cfg: Config) -> tuple[int, torch.device]:
     check_budget(cfg.budget)
     try:
         validate_env(cfg.env.id, cfg.env.task_mode, dict(cfg.env.kwargs))
+        _env_builds(cfg.env.id, cfg.env.task_mode, json.dumps(dict(cfg.env.kwargs), sort_keys=True))
     except ValueError as err:
         raise ConfigError(f"env={cfg.env.name}: {err}") from None
     _require(cfg.env.max_episode_steps is None or cfg.env.max_episode_steps >= 1,

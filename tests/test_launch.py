@@ -125,3 +125,45 @@ def test_a_sweep_with_one_bad_job_runs_nothing(tmp_path):
     assert "1 of 4 jobs of this sweep are invalid; nothing was run" in refused.stderr
     assert "algo=td3 beta=0.001" in refused.stderr and "RDR compares an actor" in refused.stderr
     assert not list(tmp_path.rglob("result.json"))
+
+
+def test_sweeping_any_other_key_gives_each_value_its_own_directory(tmp_path):
+    done = launch("-m", "algo.nu=0.1,0.3", "budget=smoke", "budget.total_steps=200", f"run_root={tmp_path}",
+                  "progress=false", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    base = tmp_path / "default" / "darc" / "nav2d_v1" / "beta0.001-n2"
+    assert sorted(p.name for p in base.iterdir()) == ["algo.nu=0.1,budget.total_steps=200",
+                                                     "algo.nu=0.3,budget.total_steps=200"]
+
+
+def test_a_diverging_job_does_not_touch_the_others_and_status_reports_it(tmp_path):
+    done = launch("-m", "algo.critic_lr=0.001,1e30", "budget=smoke", f"run_root={tmp_path}", "progress=false",
+                  cwd=tmp_path)
+    assert done.returncode != 0  # Hydra reports the failed job after running the whole batch
+    statuses = {p.parent.parent.name: json.loads(p.read_text())["status"]
+                for p in (tmp_path / "default").rglob("result.json")}
+    assert statuses == {"algo.critic_lr=0.001": "completed", "algo.critic_lr=1e+30": "diverged"}
+    report = subprocess.run([sys.executable, "-m", "analysis", "status", str(tmp_path / "default")], cwd=ROOT,
+                            capture_output=True, text=True, timeout=120)
+    assert "diverged" in report.stdout and "completed" in report.stdout
+
+
+def test_submitit_local_runs_the_slurm_code_path(tmp_path):
+    done = launch("-m", "launcher=submitit_local", "seed=0,1", "budget=smoke", f"run_root={tmp_path}",
+                  "progress=false", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    records = [json.loads(p.read_text()) for p in (tmp_path / "default").rglob("result.json")]
+    assert sorted(r["seed"] for r in records) == [0, 1] and {r["status"] for r in records} == {"completed"}
+    assert {r["torch_threads"] for r in records} == {1}
+    assert list((tmp_path / "default" / ".submitit").iterdir())
+
+
+def test_slurm_launcher_defaults_compose():
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("config", overrides=["launcher=slurm", "hydra.launcher.partition=long"],
+                      return_hydra_config=True)
+    launcher = cfg.hydra.launcher
+    assert launcher._target_.endswith("SlurmLauncher") and launcher.partition == "long"
+    assert launcher.max_num_timeout > 0 and launcher.signal_delay_s >= 60 and launcher.cpus_per_task == 2

@@ -31,7 +31,9 @@ def launch(run_root: Path, *extra: str) -> subprocess.Popen:
 
 
 def run_dir(run_root: Path) -> Path:
-    return run_root / "default" / "darc" / "nav2d_v2" / "beta0.001-n2" / "seed0"
+    """The run's directory: the overrides in RUN other than the task become one path segment."""
+    extra = ",".join(sorted(o for o in RUN if o.split("=")[0] not in ("env", "budget", "threads", "progress")))
+    return run_root / "default" / "darc" / "nav2d_v2" / "beta0.001-n2" / extra / "seed0"
 
 
 def wait_for_checkpoint(path: Path, proc: subprocess.Popen, timeout: float = 300) -> None:
