@@ -56,6 +56,10 @@ class ReplayBuffer:
     def sample(self, k: int, batch_size: int) -> Batch:
         """K minibatches drawn uniformly with replacement, as one [K, B] index tensor."""
         idx = torch.randint(0, self.size, (k, batch_size), device=self.device)
+        return self.gather(idx)
+
+    def gather(self, idx: Tensor) -> Batch:
+        """The transitions at the given slots, shaped like idx."""
         return Batch(**{key: self.data[key][idx] for key in self.FIELDS})
 
     # ----- checkpoints ---------------------------------------------------------------------------------

@@ -197,7 +197,7 @@ class RunDirectory:
     def lock(self):
         """Hold an exclusive lock for the run's lifetime, so two launches never train into one directory."""
         self.path.mkdir(parents=True, exist_ok=True)
-        with open(self.path / ".lock", "w") as handle:
+        with open(self.path / ".lock", "a") as handle:  # "a": taking the lock modifies nothing
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:

@@ -86,12 +86,20 @@ def test_sweep_runs_every_job_into_its_own_directory_and_a_rerun_skips_them(tmp_
 
 
 def test_a_run_directory_of_another_config_is_refused_by_launch(tmp_path):
-    common = ["budget=smoke", f"run_root={tmp_path}", "progress=false"]
-    assert launch(*common, cwd=tmp_path).returncode == 0
-    refused = launch(*common, "algo.reg=0.5", cwd=tmp_path)
+    common = [f"run_root={tmp_path}", "progress=false"]
+    assert launch("budget=smoke", *common, cwd=tmp_path).returncode == 0
+    before = sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*") if p.is_file())
+    # The budget is not part of the run path: the same directory, another experiment.
+    other = launch("budget=smoke", "budget.total_steps=400", *common, cwd=tmp_path)
+    assert other.returncode == 0  # another override: its own directory
+    refused = launch("budget=demo", *common, cwd=tmp_path)
     assert refused.returncode != 0
     assert "already holds a run of another configuration" in refused.stderr
-    assert "algo.reg: stored 0.005, requested 0.5" in refused.stderr
+    assert "budget.name: stored 'smoke', requested 'demo'" in refused.stderr
+    after = sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*") if p.is_file()
+                   if "total_steps" not in str(p))
+    assert [(p, t) for p, t in after if not p.name.endswith(".log")] == [
+        (p, t) for p, t in before if not p.name.endswith(".log")]
 
 
 def random_policy_return(env_id: str, episodes: int = 3) -> float:

@@ -1,0 +1,103 @@
+"""SER-DA (Xu, Chen, Wen, Fu, Wang, IEEE TNNLS 2025): two-stage selective experience replay over a paired
+double-actor method. No code or full text is public: this is the reconstruction of ../shared/specs
+(section 6), with every parameter unverified.
+
+Composition: SER-DA holds a base agent (DARC by default; GD3 or TDDR) and changes one thing, which
+minibatch each pair trains on. Stage i (pair i: actor i and critic i) draws its minibatch with
+rdr.selective.SelectiveSampler for actor i; the base method's target, losses, acting and RDR term are the
+base's own code. The base's batched step runs both stages at once, each on its own selected minibatch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from torch import Tensor
+
+from rdr.algos.base import ActorCritic, Agent, EnvSpec
+from rdr.algos.darc import DARC
+from rdr.algos.gd3 import GD3
+from rdr.algos.tddr import TDDR
+from rdr.buffer import Batch, ReplayBuffer
+from rdr.config import AlgoConfig
+from rdr.selective import SelectiveSampler, SelectiveSettings
+
+BASES: dict[str, type[ActorCritic]] = {"darc": DARC, "gd3": GD3, "tddr": TDDR}
+
+
+@dataclass
+class SERDAConfig(SelectiveSettings, AlgoConfig):
+    default_actors: int = 2
+    policy_freq: int = 1  # every base updates each pair once per env step
+    base: str = "darc"  # darc | gd3 | tddr; unknown for the RDR paper's SER-DA baseline
+    base_params: dict[str, Any] = field(default_factory=dict)  # the base's own values, e.g. {nu: 0.1}
+
+    def __post_init__(self) -> None:  # runs when the composed config becomes this object, before any run
+        if self.base not in BASES:
+            raise ValueError(f"algo.base={self.base!r}: SER-DA wraps one of {sorted(BASES)}")
+        if not 0.0 <= self.rho <= 1.0:
+            raise ValueError(f"algo.rho={self.rho}: must lie in [0, 1]")
+        base_config(self)  # unknown or mistyped base_params fail here
+
+
+def base_config(cfg: SERDAConfig) -> AlgoConfig:
+    """The base method's config: its schema, SER-DA's shared values, then `base_params` (type-checked)."""
+    schema = BASES[cfg.base].config_class
+    shared = {f.name: getattr(cfg, f.name) for f in fields(AlgoConfig)}
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(schema), {**shared, "name": cfg.base}, cfg.base_params)
+    except Exception as err:
+        raise ValueError(f"algo.base_params do not fit algo.base={cfg.base}: {err}") from None
+    return OmegaConf.to_object(merged)
+
+
+class SelectiveReplay:
+    """What the base's update sees in place of the buffer: `sample` draws minibatch i for actor i."""
+
+    def __init__(self, buffer: ReplayBuffer, sampler: SelectiveSampler) -> None:
+        self.buffer, self.sampler = buffer, sampler
+
+    def sample(self, k: int, batch_size: int) -> Batch:
+        return self.buffer.gather(self.sampler.sample(self.buffer, k, batch_size))
+
+
+class SERDA(Agent):
+    name = "serda"
+    config_class = SERDAConfig
+    min_actors = 2
+    max_actors = None
+
+    def __init__(self, spec: EnvSpec, cfg: SERDAConfig, n_actors: int, beta: float, device: torch.device,
+                 seed: int) -> None:
+        super().__init__(spec, cfg, n_actors, beta, device, seed)
+        self.base = BASES[cfg.base](spec, base_config(cfg), n_actors, beta, device, seed)
+        self.sampler = SelectiveSampler(cfg, n_actors, self.max_action, device)
+
+    def behaviour(self, obs: Tensor) -> Tensor:
+        """Every actor's behaviour policy mu_i(s) + N(0, (expl_noise A_max)^2), clipped: [N, B, A]."""
+        with torch.no_grad():
+            actions, _ = self.base.actors(obs)
+            noise = torch.randn_like(actions) * (self.cfg.expl_noise * self.max_action)
+            return self.base.clip_action(actions + noise)
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        return self.base.act(obs, explore)
+
+    def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        return self.base.actor_outputs(obs)
+
+    def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:
+        self.sampler.observe(buffer, self.behaviour)
+        return self.base.update(SelectiveReplay(buffer, self.sampler))
+
+    def state_dict(self) -> dict:
+        # Flat, so the loop's finiteness check still sees the base's networks.
+        return {**self.base.state_dict(), "sampler": self.sampler.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.base.load_state_dict(state)
+        self.sampler.load_state_dict(state["sampler"])
