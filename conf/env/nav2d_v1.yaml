@@ -3,6 +3,7 @@
 # See docs/tasks.md.
 name: nav2d_v1
 id: RDR/Nav2D-v1
+# H = 1000, calibrated against Table II: docs/calibration.md
 max_episode_steps: 1000
 task_mode: fixed
 kwargs: {}

@@ -4,6 +4,7 @@
 # See docs/tasks.md.
 name: nav2d_v2
 id: RDR/Nav2D-v2
+# H = 1000, calibrated against Table II: docs/calibration.md
 max_episode_steps: 1000
 task_mode: fixed
 kwargs: {}

@@ -4,6 +4,7 @@
 # See docs/tasks.md.
 name: reacher_nav
 id: RDR/ReacherNav-v0
+# H = 1000, calibrated against Table II: docs/calibration.md
 max_episode_steps: 1000
 task_mode: fixed
 kwargs: {}
