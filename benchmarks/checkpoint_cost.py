@@ -22,7 +22,7 @@ HUMANOID_OBS, HUMANOID_ACT = 348, 17
 
 def fill(buffer: ReplayBuffer, start: int, count: int) -> None:
     """Write `count` synthetic transitions through the buffer's own bookkeeping, in slices."""
-    for key, tensor in buffer.data.items():
+    for tensor in buffer.data.values():
         tensor[start : start + count] = torch.randn_like(tensor[start : start + count])
     for i in range(start, start + count, 1024):  # mark chunks dirty exactly as add() would
         buffer._dirty.add(i // 65_536)
