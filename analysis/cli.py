@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from analysis import aggregate, figures, summary, tables
+from analysis import aggregate, figures, summary, tables, trajectories
 from analysis.grids import ACTOR_COUNT_FIGURE, CURVE_FIGURES, RDR_BETA, TABLES, GridMismatchError
 from analysis.runs import NoRunsError, RunSet, load_runs
 
@@ -55,6 +55,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("markdown", "csv"), default="markdown")
 
     command("status", "completed, running, interrupted, failed and diverged runs per cell")
+
+    text = "every actor's stored trajectories, one panel per run, baseline and RDR side by side (PNG + PDF)"
+    trajectories.add_arguments(sub.add_parser("trajectories", help=text, description=text))
     return parser
 
 
@@ -144,6 +147,8 @@ _COMMANDS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "trajectories":  # reads trajectory files, not the run table
+        return trajectories.run(args)
     try:
         _COMMANDS[args.command](args, _load(args))
     except (NoRunsError, GridMismatchError, UsageError) as exc:

@@ -19,6 +19,8 @@ sweep: default     # names the directory runs/<sweep>/ that groups a sweep's run
 run_root: runs
 progress: true     # progress bar on stderr
 keep_checkpoint: false  # keep checkpoint.pt and replay/ after completion (agent.pt is always kept)
+trajectory_starts: 3    # each actor's trajectory from the start and this many perturbed starts, at the end
+trajectory_every: null  # steps: also record them at these evaluations (null = the final evaluation only)
 
 hydra:
   job:
@@ -29,7 +31,7 @@ hydra:
         # (algo.nu=0.2, budget.total_steps=3000) becomes a path segment, so sweeping it gives each value
         # its own run directory.
         exclude_keys: [algo, env, beta, n_actors, seed, budget, sweep, run_root, device, threads, progress,
-                       keep_checkpoint, experiment, launcher]
+                       keep_checkpoint, trajectory_starts, trajectory_every, experiment, launcher]
   # Hydra writes its .hydra files here first; the run moves them to .hydra only once it has checked that
   # the directory holds no other experiment, so a refused rerun never overwrites a record.
   output_subdir: .hydra_pending

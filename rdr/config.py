@@ -68,11 +68,14 @@ class Config:
     run_root: str = "runs"
     progress: bool = True
     keep_checkpoint: bool = False  # keep checkpoint.pt and the replay buffer after the run completes
+    trajectory_starts: int = 3  # perturbed starts recorded besides the task's own start (rdr/trajectories.py)
+    trajectory_every: int | None = None  # also record at every evaluation that is a multiple; null = final only
 
 
 # Keys that change how a run executes but not what it computes; two configs that differ only here are
 # the same experiment, so a rerun with another device or thread count resumes instead of being refused.
-RUNTIME_KEYS = ("device", "threads", "progress", "run_root", "keep_checkpoint")
+RUNTIME_KEYS = ("device", "threads", "progress", "run_root", "keep_checkpoint", "trajectory_starts",
+                "trajectory_every")
 
 
 def actor_count(n_actors: int | None, default_actors: int) -> int:

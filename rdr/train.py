@@ -32,6 +32,7 @@ from rdr.config import RUNTIME_KEYS, Config, run_path
 from rdr.envs import make_env
 from rdr.envs.state import env_state, restore_env_state
 from rdr.records import RunDirectory, git_commit, package_versions
+from rdr.trajectories import record_trajectories, save_trajectories, trajectory_file
 from rdr.validation import ConfigError, validate
 
 log = logging.getLogger(__name__)
@@ -131,6 +132,7 @@ class Trainer:
         kwargs = dict(env_cfg.kwargs)
         if env_cfg.task_mode == "per_seed":
             kwargs.setdefault("task_seed", cfg.seed)  # the evaluation env must get the training env's task
+        self.env_kwargs = kwargs
         self.env = make_env(env_cfg.id, cfg.seed, env_cfg.max_episode_steps, env_cfg.task_mode, **kwargs)
         self.eval_env = make_env(env_cfg.id, cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
                                  **kwargs)
@@ -210,6 +212,7 @@ class Trainer:
             if p.step % b.eval_every == 0:
                 elapsed = time.perf_counter() - start_time
                 self.log_eval(elapsed, (p.step - start_step) / max(elapsed, 1e-9))
+                self.record_trajectories_if_due()
                 bar.set_postfix(eval=f"{self.last_eval:.2f}", refresh=False)
             if p.step % 100 == 0 or p.step == b.total_steps:
                 bar.update(p.step - bar.n)
@@ -250,6 +253,23 @@ class Trainer:
         row.update(wall_time_s=elapsed, env_steps_per_s=steps_per_second)
         row.update(self.diversity())
         self.run_dir.eval_log.write(row)
+
+    def record_trajectories_if_due(self) -> None:
+        """Each actor's and the evaluation policy's trajectory, on fresh envs with their own seeds, so
+        recording touches no training or evaluation RNG: at the final evaluation, and every
+        `trajectory_every` steps if set."""
+        step, every = self.progress.step, self.cfg.trajectory_every
+        if step != self.budget.total_steps and not (every and step % every == 0):
+            return
+        env_cfg = self.cfg.env
+
+        def make_eval_env() -> gym.Env:
+            return make_env(env_cfg.id, self.cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
+                            **self.env_kwargs)
+
+        data = record_trajectories(self.agent, make_eval_env, self.cfg.trajectory_starts, self.cfg.seed + 100,
+                                   step=step)
+        save_trajectories(trajectory_file(self.run_dir.path, step), data)
 
     def diversity(self) -> dict[str, float]:
         """Diversity metrics on a fixed batch of replay states, drawn once with its own generator."""

@@ -86,6 +86,9 @@ def validate(cfg: Config) -> tuple[int, torch.device]:
     _require(cfg.beta == 0 or n_actors >= 2, f"beta={cfg.beta} with {n_actors} actor: RDR compares an actor "
              f"with the others, so it needs n_actors >= 2; use beta=0 for algo={cfg.algo.name}")
     _require(cfg.threads is None or cfg.threads >= 1, f"threads={cfg.threads}: must be >= 1 or null")
+    _require(cfg.trajectory_starts >= 0, f"trajectory_starts={cfg.trajectory_starts}: must be >= 0")
+    _require(cfg.trajectory_every is None or cfg.trajectory_every >= 1,
+             f"trajectory_every={cfg.trajectory_every}: must be >= 1 or null")
     check_budget(cfg.budget)
     try:
         validate_env(cfg.env.id, cfg.env.task_mode, dict(cfg.env.kwargs))

@@ -42,6 +42,9 @@ def test_same_config_gives_identical_eval_csv(tiny, tmp_path):
     assert result["n_actors"] == 2 and result["config"]["algo"]["nu"] == 0.1
     train_log = pd.read_csv(tmp_path / "a" / "train.csv")
     assert {"critic_loss", "actor_loss", "rdr_loss"} <= set(train_log.columns)
+    stored = np.load(tmp_path / "a" / "trajectories" / "step300.npz", allow_pickle=False)
+    assert stored["positions"].shape[:2] == (4, 3)  # 1 + 3 perturbed starts; 2 actors + the evaluation policy
+    np.testing.assert_allclose(stored["positions"][0, :, 0], 0.0)  # 2DNav-v1 starts at the origin
 
 
 def test_evaluation_never_touches_training(tiny, tmp_path):

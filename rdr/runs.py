@@ -1,0 +1,75 @@
+"""A finished (or interrupted) run, back as objects: its typed Config, its task's env and its trained agent.
+
+The config comes from result.json's "config" (the whole resolved config, as training stored it); the
+agent's weights from agent.pt (written when a run completes) or, for an unfinished run, from the
+"agent" entry of checkpoint.pt. Both are read with torch.load(weights_only=True).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from rdr.algos import Agent, agent_class
+from rdr.config import Config, actor_count
+from rdr.envs import make_env
+from rdr.records import AGENT, CHECKPOINT, RESULT
+from rdr.train import env_spec
+
+
+def load_config(run_dir: str | Path) -> Config:
+    """The run's Config, typed as at training time (the algo node is its algorithm's schema class)."""
+    path = Path(run_dir) / RESULT
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: {run_dir} is not a run directory")
+    stored = json.loads(path.read_text())["config"]
+    try:
+        algo = OmegaConf.merge(OmegaConf.structured(agent_class(stored["algo"]["name"]).config_class),
+                               stored["algo"])
+        cfg = OmegaConf.merge(OmegaConf.structured(Config), {k: v for k, v in stored.items() if k != "algo"})
+        cfg.algo = algo
+        return OmegaConf.to_object(cfg)
+    except OmegaConfBaseException as err:
+        raise ValueError(f"{path}: the stored config does not fit this code's schema: {err}") from None
+
+
+def make_run_env(cfg: Config, seed: int, **extra: Any) -> gym.Env:
+    """The run's task, built as training builds it; `extra` adds constructor options (render_mode)."""
+    env_cfg = cfg.env
+    kwargs = {**env_cfg.kwargs, **extra}
+    if env_cfg.task_mode == "per_seed":
+        kwargs.setdefault("task_seed", cfg.seed)  # as rdr.train.Trainer: every env of a run gets its task
+    return make_env(env_cfg.id, seed, env_cfg.max_episode_steps, env_cfg.task_mode, **kwargs)
+
+
+def agent_file(run_dir: str | Path) -> Path:
+    """agent.pt if the run completed, else its checkpoint.pt."""
+    run_dir = Path(run_dir)
+    for name in (AGENT, CHECKPOINT):
+        if (run_dir / name).is_file():
+            return run_dir / name
+    raise FileNotFoundError(f"{run_dir} holds neither {AGENT} (written when a run completes) nor {CHECKPOINT} "
+                            "(written during training): there is no trained agent to load")
+
+
+def load_agent(run_dir: str | Path, device: str | torch.device = "cpu") -> tuple[Config, Agent]:
+    """The run's Config and its agent with the saved weights, on `device`."""
+    cfg = load_config(run_dir)
+    device = torch.device(device)
+    env = make_run_env(cfg, cfg.seed)
+    try:
+        spec = env_spec(env)
+    finally:
+        env.close()
+    n_actors = actor_count(cfg.n_actors, cfg.algo.default_actors)
+    agent = agent_class(cfg.algo.name)(spec, cfg.algo, n_actors, cfg.beta, device, cfg.seed)
+    path = agent_file(run_dir)
+    state = torch.load(path, map_location=device, weights_only=True)
+    agent.load_state_dict(state["agent"] if path.name == CHECKPOINT else state)
+    return cfg, agent

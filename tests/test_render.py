@@ -1,0 +1,146 @@
+"""Loading a trained agent from its run directory (rdr/runs.py) and rendering it (rdr/render.py)."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from helpers import TINY, compose_config
+from omegaconf import OmegaConf
+from PIL import Image
+
+import rdr.train as train
+from rdr import render
+from rdr.algos import agent_class
+from rdr.records import RunDirectory
+from rdr.runs import agent_file, load_agent, load_config, make_run_env
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A tiny completed DARC run on 2DNav-v1 that keeps its last checkpoint (step 200) beside agent.pt."""
+    path = tmp_path_factory.mktemp("run") / "darc"
+    train.run(compose_config(*TINY, "keep_checkpoint=true"), path)
+    return path
+
+
+def fake_run(path, env, algo="darc"):
+    """A run directory with an untrained agent, as training would leave it: result.json and agent.pt."""
+    cfg = train.to_config(compose_config(*TINY, f"env={env}", f"algo={algo}", "beta=0"))
+    env_ = make_run_env(cfg, 0)
+    agent = agent_class(algo)(train.env_spec(env_), cfg.algo, cfg.algo.default_actors, 0.0, torch.device("cpu"), 0)
+    path.mkdir(parents=True)
+    (path / "result.json").write_text(json.dumps({"config": OmegaConf.to_container(OmegaConf.structured(cfg))}))
+    torch.save(agent.state_dict(), path / "agent.pt")
+    return path
+
+
+def gif_frames(path):
+    with Image.open(path) as gif:
+        frames = []
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            frames.append(np.asarray(gif.convert("RGB")))
+        return frames
+
+
+# ----- rdr/runs.py ---------------------------------------------------------------------------------------
+def test_load_config_rebuilds_the_typed_config(run_dir):
+    cfg = load_config(run_dir)
+    expected = train.to_config(compose_config(*TINY, "keep_checkpoint=true"))
+    assert cfg == expected and type(cfg.algo).__name__ == "DARCConfig"
+
+
+def test_load_agent_prefers_agent_pt_then_the_checkpoint(run_dir, tmp_path):
+    cfg, agent = load_agent(run_dir)
+    assert agent_file(run_dir).name == "agent.pt" and agent.n_actors == 2
+    saved = torch.load(run_dir / "agent.pt", weights_only=True)
+    assert all(torch.equal(v, saved["actors"][k]) for k, v in agent.actors.state_dict().items())
+
+    copy = tmp_path / "unfinished"
+    shutil.copytree(run_dir, copy)
+    (copy / "agent.pt").unlink()
+    _, resumed = load_agent(copy)
+    checkpoint = torch.load(copy / "checkpoint.pt", weights_only=True)["agent"]
+    assert resumed.updates == checkpoint["updates"] < agent.updates
+    assert all(torch.equal(v, checkpoint["actors"][k]) for k, v in resumed.actors.state_dict().items())
+
+    (copy / "checkpoint.pt").unlink()
+    with pytest.raises(FileNotFoundError, match="neither agent.pt .* nor checkpoint.pt"):
+        load_agent(copy)
+    with pytest.raises(FileNotFoundError, match="not a run directory"):
+        load_config(tmp_path / "nowhere")
+
+
+def test_make_run_env_gives_the_trainers_task(tmp_path):
+    """per_seed tasks: the env rebuilt from the config has the task the run trained and was evaluated on."""
+    cfg = train.to_config(compose_config(*TINY, "env.task_mode=per_seed", "seed=3"))
+    trainer = train.Trainer(cfg, 2, torch.device("cpu"), RunDirectory(tmp_path))
+    rebuilt = make_run_env(cfg, cfg.seed + 100)
+    np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.eval_env.unwrapped.goal)
+    np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.env.unwrapped.goal)
+
+
+# ----- rdr/render.py: 2D tasks, drawn with matplotlib -------------------------------------------------------
+def test_2d_gif_of_the_trained_policy(run_dir, tmp_path, capsys):
+    out = tmp_path / "nav.gif"
+    assert render.main([str(run_dir), "--out", str(out), "--max-steps", "6", "--size", "160"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    frames = gif_frames(out)
+    assert len(frames) == 7 and frames[0].shape == (160, 160, 3)
+    assert not np.array_equal(frames[0], frames[-1])  # the point moved
+
+
+@pytest.mark.parametrize(("steps", "stride", "frames"), [(6, 3, 3), (7, 3, 4), (6, 1, 7)])
+def test_stride_keeps_every_kth_frame_and_the_last(run_dir, tmp_path, steps, stride, frames):
+    out = tmp_path / "nav.gif"
+    render.render_run(run_dir, out, max_steps=steps, stride=stride, size=96)
+    assert len(gif_frames(out)) == frames
+
+
+def test_bad_output_and_missing_ffmpeg_are_clear(run_dir, tmp_path, monkeypatch, capsys):
+    assert render.main([str(run_dir), "--out", str(tmp_path / "nav.avi")]) == 1
+    assert "give a .gif or .mp4" in capsys.readouterr().err
+    monkeypatch.setattr(render, "has_ffmpeg", lambda: False)
+    assert render.main([str(run_dir), "--out", str(tmp_path / "nav.mp4")]) == 1
+    assert "pip install imageio-ffmpeg" in capsys.readouterr().err
+
+
+def test_2d_mp4_where_ffmpeg_is_installed(run_dir, tmp_path):
+    if not render.has_ffmpeg():
+        pytest.skip(render.FFMPEG_HELP)
+    out = tmp_path / "nav.mp4"
+    render.render_run(run_dir, out, max_steps=4, size=160)
+    assert out.stat().st_size > 0
+
+
+# ----- rdr/render.py: MuJoCo tasks, offscreen --------------------------------------------------------------
+@pytest.fixture
+def gl(monkeypatch):
+    """The headless OpenGL backend that works here; the test is skipped, with the fix, where none does."""
+    try:
+        backend = render.gl_backend()
+    except render.RendererMissing as err:
+        pytest.skip(str(err))
+    monkeypatch.setenv("MUJOCO_GL", backend)  # render_run sets it too; this restores it afterwards
+    return backend
+
+
+@pytest.mark.parametrize("env", ["ant_nav", "halfcheetah"])
+def test_mujoco_gif_offscreen(gl, env, tmp_path):
+    run = fake_run(tmp_path / env, env)
+    out, _ = render.render_run(run, tmp_path / f"{env}.gif", max_steps=3, stride=1, size=96)
+    frames = gif_frames(out)
+    assert len(frames) == 4 and frames[0].shape == (96, 96, 3)
+    assert frames[-1].std() > 10  # a scene, not a blank frame
+
+
+def test_missing_renderer_names_the_packages(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(render, "_backend_works", lambda name: False)
+    with pytest.raises(render.RendererMissing, match="libegl-mesa0.*\n.*libosmesa6"):
+        render.gl_backend()
+    run = fake_run(tmp_path / "ant", "ant_nav")
+    assert render.main([str(run), "--out", str(tmp_path / "ant.gif")]) == 1
+    assert "MUJOCO_GL" in capsys.readouterr().err
