@@ -14,7 +14,8 @@ beta: 0.001        # weight of the RDR term; 0 = the base algorithm, untouched
 n_actors: null     # null = the algorithm's default (2 for double-actor methods, 1 for TD3/SAC)
 seed: 0
 device: auto       # auto (cuda if available), cpu, cuda, cuda:N
-threads: null      # torch intra-op threads; null = torch's default
+threads: 1         # torch threads per run: small networks gain little from more, and oversubscribed
+                   # cores slow every run down many times over (null = torch's default)
 sweep: default     # names the directory runs/<sweep>/ that groups a sweep's runs
 run_root: runs
 progress: true     # progress bar on stderr

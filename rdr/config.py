@@ -63,7 +63,7 @@ class Config:
     n_actors: int | None = None
     seed: int = 0
     device: str = "auto"
-    threads: int | None = None
+    threads: int | None = 1
     sweep: str = "default"
     run_root: str = "runs"
     progress: bool = True

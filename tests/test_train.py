@@ -66,7 +66,7 @@ def test_completed_run_is_skipped_and_a_different_config_refused(tiny, tmp_path,
         train.run(tiny("algo.actor_lr=0.0005"), run_dir)
     assert digest(run_dir) == before
     # runtime-only keys do not make another experiment
-    assert train.run(tiny("threads=1"), run_dir) == first
+    assert train.run(tiny("threads=2"), run_dir) == first
 
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tiny, tmp_path, monkeypatch):
