@@ -12,8 +12,9 @@ from helpers import CONF, compose_config
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
+from benchmarks.random_policy import random_returns
 from rdr.algos import REGISTRY
-from rdr.envs import make_env, validate_env
+from rdr.envs import validate_env
 from rdr.validation import check_budget
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -102,19 +103,6 @@ def test_a_run_directory_of_another_config_is_refused_by_launch(tmp_path):
         (p, t) for p, t in before if not p.name.endswith(".log")]
 
 
-def random_policy_return(env_id: str, episodes: int = 3) -> float:
-    env = make_env(env_id, seed=0)
-    returns = []
-    for _ in range(episodes):
-        env.reset()
-        total, done = 0.0, False
-        while not done:
-            _, r, terminated, truncated, _ = env.step(env.action_space.sample())
-            total, done = total + r, terminated or truncated
-        returns.append(total)
-    return float(np.mean(returns))
-
-
 def test_darc_with_rdr_learns_2dnav_v1(tmp_path):
     """A short run must beat a uniformly random policy by a wide margin (random: about -2000)."""
     done = launch("budget=demo", "budget.total_steps=3000", "budget.start_steps=1000", "budget.eval_every=500",
@@ -122,7 +110,7 @@ def test_darc_with_rdr_learns_2dnav_v1(tmp_path):
                   "progress=false", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(next(tmp_path.rglob("result.json")).read_text())
-    random_return = random_policy_return("RDR/Nav2D-v1")
+    random_return = float(np.mean(random_returns("RDR/Nav2D-v1", episodes=3, seed=100)))
     assert random_return < -1000
     assert result["final_return"] > 0.2 * random_return  # at least 5x closer to the goal on average
 
