@@ -259,7 +259,8 @@ class Trainer:
         recording touches no training or evaluation RNG: at the final evaluation, and every
         `trajectory_every` steps if set."""
         step, every = self.progress.step, self.cfg.trajectory_every
-        if step != self.budget.total_steps and not (every and step % every == 0):
+        final = step + self.budget.eval_every > self.budget.total_steps  # the last evaluation of the run
+        if not final and not (every and step % every == 0):
             return
         env_cfg = self.cfg.env
 
