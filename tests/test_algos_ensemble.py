@@ -347,7 +347,7 @@ def explode(*args, **kwargs):
     raise AssertionError("the regulariser was called")
 
 
-@pytest.mark.parametrize("make", [ccep, teen])
+@pytest.mark.parametrize("make", [ccep, teen], ids=["ccep", "teen"])
 def test_beta_zero_never_calls_the_regulariser(make, monkeypatch) -> None:
     monkeypatch.setattr(rdr.algos.base, "distinguishability", explode)
     env = make_env("RDR/Nav2D-v1", 0, max_episode_steps=5)
@@ -357,7 +357,8 @@ def test_beta_zero_never_calls_the_regulariser(make, monkeypatch) -> None:
 
 
 @pytest.mark.parametrize("make", [ccep, lambda **kw: teen(teen_variant="full", **kw),
-                                  lambda **kw: teen(teen_variant="no_disc", **kw)])
+                                  lambda **kw: teen(teen_variant="no_disc", **kw)],
+                         ids=["ccep", "teen", "teen_no_disc"])
 def test_state_dict_round_trip_continues_identically(make) -> None:
     env = make_env("RDR/Nav2D-v1", 0, max_episode_steps=5)
     agent, buffer = make(beta=0.1), ReplayBuffer(2, 2, 100, CPU)
@@ -406,7 +407,8 @@ def test_smoke_run_through_launch(name: str, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("overrides", [["algo=ccep"], ["algo=teen"], ["algo=teen", "algo.teen_variant=no_disc"]])
+@pytest.mark.parametrize("overrides", [["algo=ccep"], ["algo=teen"], ["algo=teen", "algo.teen_variant=no_disc"]],
+                         ids=["ccep", "teen", "teen_no_disc"])
 def test_learns_nav2d_v1(overrides: list[str], tmp_path: Path) -> None:
     """A random policy scores about -2000 on 2DNav-v1; a learned one reaches the goal (above -60)."""
     result = launch(tmp_path, *overrides, "env=nav2d_v1", "budget.total_steps=8000", "budget.start_steps=1000",
