@@ -32,7 +32,7 @@ from rdr.config import RUNTIME_KEYS, Config, run_path
 from rdr.envs import make_env
 from rdr.envs.state import env_state, restore_env_state
 from rdr.records import RunDirectory, git_commit, package_versions
-from rdr.trajectories import record_trajectories, save_trajectories, trajectory_file
+from rdr.trajectories import record_trajectories, save_trajectories, supported, trajectory_file
 from rdr.validation import ConfigError, validate
 
 log = logging.getLogger(__name__)
@@ -260,7 +260,7 @@ class Trainer:
         `trajectory_every` steps if set."""
         step, every = self.progress.step, self.cfg.trajectory_every
         final = step + self.budget.eval_every > self.budget.total_steps  # the last evaluation of the run
-        if not final and not (every and step % every == 0):
+        if not supported(self.cfg.env.id) or (not final and not (every and step % every == 0)):
             return
         env_cfg = self.cfg.env
 

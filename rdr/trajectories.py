@@ -58,6 +58,11 @@ PERTURBATIONS: dict[str, Perturbation] = {
 }
 
 
+def supported(env_id: str) -> bool:
+    """Trajectories are defined for the platform's tasks: they need a position and a start perturbation."""
+    return env_id in PERTURBATIONS
+
+
 def trajectory_file(run_dir: str | Path, step: int) -> Path:
     return Path(run_dir) / DIRECTORY / f"step{step}.npz"
 
