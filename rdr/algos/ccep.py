@@ -116,7 +116,7 @@ class CCEP(ActorCritic):
 
     # ----- actor --------------------------------------------------------------------------------------------
     def policy_loss(self, obs: Tensor, actions: Tensor) -> Tensor:
-        """Context k's share of -(1/N) sum_k mean style_k(Q1, Q2)(s, a_k): [N]."""
+        """Context k's share of -(1/N) sum_k mean style_{k mod 5}(Q1, Q2)(s, a_k): [N]."""
         n, b, _ = actions.shape
         q = self.q_values(self.critics, obs.reshape(n * b, -1), actions.reshape(n * b, -1)).reshape(2, n, b)
         contexts = torch.arange(n, device=q.device)
