@@ -63,6 +63,7 @@ class Config:
     n_actors: int | None = None
     seed: int = 0
     device: str = "auto"
+    compile: bool = False  # torch.compile the update (opt-in; changes the random draws, so part of the identity)
     threads: int | None = 1
     sweep: str = "default"
     run_root: str = "runs"

@@ -7,7 +7,7 @@ the same weights computes; stacking only removes the Python loop over members.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -82,6 +82,23 @@ class CriticEnsemble(nn.Module):
 
     def forward(self, obs: Tensor, act: Tensor, members: slice | None = None) -> Tensor:
         return self.net(torch.cat([obs, act], dim=-1), members)[0].squeeze(-1)
+
+
+def adam(params, lr: float) -> torch.optim.Adam:
+    """The optimiser of every network: Adam with torch's fused kernel (one kernel per parameter tensor, CPU
+    and CUDA). 3.3x faster than the default for-loop Adam on a TD3 step (docs/performance.md); it rounds
+    differently in the last bits, and is deterministic."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def off_diagonal(n: int, fn: Callable[..., Tensor], *inputs: Tensor) -> list[Tensor]:
+    """Every member on every other member's input, without the diagonal: for s = 1 .. n-1, row i of result
+    s is member (i + s) mod n evaluated on input row i. `fn` maps inputs [n, ...] to member-wise outputs.
+
+    Rolling the inputs by s along the member axis feeds member k the input of row k - s; rolling the
+    output back by -s puts it on row i = k - s. Each call is one batched forward of n rows, so the n - 1
+    calls cost the n^2 - n member-input pairs needed, not the n^2 of evaluating every member on all inputs."""
+    return [fn(*(x.roll(s, 0) for x in inputs)).roll(-s, 0) for s in range(1, n)]
 
 
 def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:

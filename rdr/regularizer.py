@@ -8,23 +8,20 @@ import torch
 from torch import Tensor
 
 
-def distinguishability(phi: Tensor, cross: Tensor | None = None) -> Tensor:
+def distinguishability(phi: Tensor, others: Tensor | None = None) -> Tensor:
     """L_i = sum_{k != i} mean_b <phi_i(s_b), stopgrad(phi_k(s_b))> for every actor i; returns [N].
 
     phi: [N, B, D], row i = actor i's representation on the states of actor i's own minibatch.
-    cross: [N, N, B, D] with cross[k, i] = actor k's representation on actor i's minibatch, for methods
-    that give each actor its own minibatch; None when all actors share one batch (then cross = phi).
-    The stop-gradient gives actor i exactly the gradient the paper's sequential per-actor update gives it
-    (d L_i / d phi_i = (1/B) sum_{k != i} phi_k); without it, summing L over i would double beta.
+    others: [N, B, D], row i = sum over k != i of actor k's representation on actor i's minibatch, for
+    methods that give each actor its own minibatch; None when all actors share one batch (then it is
+    computed from phi). The stop-gradient gives actor i exactly the gradient the paper's sequential
+    per-actor update gives it (d L_i / d phi_i = (1/B) sum_{k != i} phi_k); without it, summing L over i
+    would double beta.
     """
-    if cross is None:
+    if others is None:
         detached = phi.detach()
         others = detached.sum(dim=0) - detached  # sum over k != i, in O(N) instead of O(N^2)
-    else:
-        cross = cross.detach()
-        own = torch.arange(phi.shape[0], device=phi.device)
-        others = cross.sum(dim=0) - cross[own, own]
-    return (phi * others).sum(dim=-1).mean(dim=-1)
+    return (phi * others.detach()).sum(dim=-1).mean(dim=-1)
 
 
 def diversity_metrics(actions: Tensor, phi: Tensor) -> dict[str, float]:

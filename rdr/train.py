@@ -138,6 +138,8 @@ class Trainer:
                                  **kwargs)
         spec = env_spec(self.env)
         self.agent = agent_class(cfg.algo.name)(spec, cfg.algo, n_actors, cfg.beta, device, cfg.seed)
+        if cfg.compile:
+            self.agent.compile()
         capacity = min(cfg.algo.buffer_size, self.budget.total_steps)
         self.buffer = ReplayBuffer(spec.obs_dim, spec.act_dim, capacity, device)
         self.progress = Progress()
@@ -300,6 +302,8 @@ def identity_of(cfg: Config, n_actors: int) -> dict:
     resolved = OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)
     for key in RUNTIME_KEYS:
         resolved.pop(key, None)
+    if not resolved.get("compile"):  # added later: runs recorded before it existed keep their identity
+        resolved.pop("compile", None)
     resolved["n_actors"] = n_actors
     return resolved
 

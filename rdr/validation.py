@@ -10,7 +10,7 @@ import torch
 from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from rdr.algos import agent_class
+from rdr.algos import REGISTRY, agent_class
 from rdr.config import BudgetConfig, Config, actor_count
 from rdr.envs import make_env, validate_env
 
@@ -76,6 +76,9 @@ def check_algo(cfg: Config, n_actors: int) -> None:
              f"algo.hidden={list(a.hidden)}: needs at least one positive layer width")
     for key in ("expl_noise", "policy_noise", "noise_clip"):
         _require(getattr(a, key) >= 0, f"algo.{key}={getattr(a, key)}: must be >= 0")
+    compilable = sorted(name for name, agent in REGISTRY.items() if agent.compilable)
+    _require(not cfg.compile or cls.compilable,
+             f"compile=true: algo={a.name} does not support it; it is available for {', '.join(compilable)}")
 
 
 def validate(cfg: Config) -> tuple[int, torch.device]:

@@ -99,17 +99,30 @@ def test_darc_target_mixes_min_and_max_over_actors(nu):
     torch.testing.assert_close(agent.critic_targets(batch), darc_target_by_hand(agent, batch, noise, nu))
 
 
-def test_darc_critic_loss_with_cross_critic_regulariser_and_policy_loss():
-    agent = make("darc", 2, reg=0.3)
+@pytest.mark.parametrize("n", [2, 3])
+def test_darc_critic_loss_and_gradients_by_hand(n):
+    """Loss and every critic's gradient: TD error on its own minibatch plus lambda * the mean over j != i
+    of MSE(Q_i, stopgrad Q_j) on minibatch i (no gradient flows into the partners through the term)."""
+    agent = make("darc", n, reg=0.3)
+    batch = random_batch(n, 4)
+    y = torch.randn(n, 4)
+    want = 0.0
+    for i in range(n):
+        s, a = batch.obs[i], batch.act[i]
+        qi = q_value(agent.critics, i, s, a)
+        reg = sum(((qi - q_value(agent.critics, j, s, a).detach()) ** 2).mean() for j in range(n) if j != i)
+        want = want + ((qi - y[i]) ** 2).mean() + 0.3 * reg / (n - 1)
+    params = list(agent.critics.parameters())
+    got = agent.critic_loss(batch, y)
+    torch.testing.assert_close(got, want)
+    for g_got, g_want in zip(torch.autograd.grad(got, params), torch.autograd.grad(want, params)):
+        torch.testing.assert_close(g_got, g_want)
+
+
+def test_darc_policy_loss_and_unregularised_critic_loss():
+    agent = make("darc", 2, reg=0.0)
     batch = random_batch(2, 4)
     y = torch.randn(2, 4)
-    want = 0.0
-    for i in range(2):
-        s, a = batch.obs[i], batch.act[i]
-        qi, qj = q_value(agent.critics, i, s, a), q_value(agent.critics, 1 - i, s, a)
-        want = want + ((qi - y[i]) ** 2).mean() + 0.3 * ((qi - qj) ** 2).mean()
-    torch.testing.assert_close(agent.critic_loss(batch, y), want)
-    agent.cfg.reg = 0.0
     plain = sum(((q_value(agent.critics, i, batch.obs[i], batch.act[i]) - y[i]) ** 2).mean() for i in range(2))
     torch.testing.assert_close(agent.critic_loss(batch, y), plain)
 
@@ -197,6 +210,23 @@ def test_beta_zero_never_calls_the_regulariser(monkeypatch):
         agent.update(buf)
     with pytest.raises(AssertionError, match="regulariser called"):
         make("darc", 2, beta=0.001).update(buf)
+
+
+@pytest.mark.parametrize(("name", "n"), [("td3", 1), ("darc", 2), ("cal", 2), ("ccep", 5)])
+def test_compiled_update_runs_the_same_objectives(name, n):
+    """compile=true wraps the two objectives in torch.compile. With the `eager` backend (dynamo's tracing,
+    no code generation: seconds instead of a minute) the updates must equal the uncompiled ones bit for bit."""
+    buf = filled_buffer()
+    params = []
+    for compiled in (False, True):
+        agent = make(name, n, beta=0.001 if n > 1 else 0.0)
+        if compiled:
+            agent.compile(backend="eager")
+        torch.manual_seed(3)
+        for _ in range(3):
+            agent.update(buf)
+        params.append(torch.cat([p.flatten() for part in (agent.actors, agent.critics) for p in part.parameters()]))
+    assert torch.equal(params[0], params[1])
 
 
 def test_same_seed_same_updates_bit_for_bit():

@@ -410,7 +410,8 @@ def test_smoke_run_through_launch(name: str, tmp_path: Path) -> None:
 @pytest.mark.parametrize("overrides", [["algo=ccep"], ["algo=teen"], ["algo=teen", "algo.teen_variant=no_disc"]],
                          ids=["ccep", "teen", "teen_no_disc"])
 def test_learns_nav2d_v1(overrides: list[str], tmp_path: Path) -> None:
-    """An untrained actor scores about -2000 on 2DNav-v1 (uniform random actions: -1246 +- 320); a learned one reaches the goal (above -60)."""
+    """An untrained actor scores about -2000 on 2DNav-v1 (uniform random actions: -1246 +- 320); a
+    learned one reaches the goal (above -60)."""
     result = launch(tmp_path, *overrides, "env=nav2d_v1", "budget.total_steps=8000", "budget.start_steps=1000",
                     "budget.eval_every=1000", "budget.final_window=2000", "budget.eval_episodes=1",
                     "algo.hidden=[64,64]", "threads=1", timeout=3600)

@@ -263,8 +263,9 @@ def test_smoke_run_through_launch(name: str, tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["cmaes", "cepg"])
 def test_learns_nav2d_v1(name: str, tmp_path: Path) -> None:
-    """An untrained actor scores about -2000 on 2DNav-v1 (uniform random actions: -1246 +- 320). A generation is 10 episodes of 1000 steps, so
-    the budget holds the gradient-free generation 0 and three generations with gradient steps."""
+    """An untrained actor scores about -2000 on 2DNav-v1 (uniform random actions: -1246 +- 320).
+    A generation is 10 episodes of 1000 steps, so the budget holds the gradient-free generation 0 and
+    three generations with gradient steps."""
     result = launch(tmp_path, f"algo={name}", "env=nav2d_v1", "budget.total_steps=41000",
                     "budget.start_steps=1000", "budget.eval_every=1000", "budget.final_window=5000",
                     "budget.eval_episodes=1", "algo.hidden=[64,64]", "algo.batch_size=128", "threads=1",

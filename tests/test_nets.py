@@ -1,7 +1,7 @@
 import torch
 from torch import nn
 
-from rdr.nets import ActorEnsemble, CriticEnsemble, EnsembleMLP, soft_update
+from rdr.nets import ActorEnsemble, CriticEnsemble, EnsembleMLP, off_diagonal, soft_update
 
 
 def plain_copies(ens: EnsembleMLP) -> list[nn.Sequential]:
@@ -69,3 +69,17 @@ def test_critic_ensemble_shape_and_soft_update():
     soft_update(target, critics, 0.25)
     for b, t, o in zip(before, target.parameters(), critics.parameters()):
         torch.testing.assert_close(t, 0.75 * b + 0.25 * o)
+
+
+def test_off_diagonal_evaluates_every_member_on_every_other_members_input():
+    torch.manual_seed(4)
+    n = 4
+    critics = CriticEnsemble(n, 3, 2, [8])
+    obs, act = torch.randn(n, 5, 3), torch.randn(n, 5, 2)
+    results = off_diagonal(n, critics, obs, act)
+    assert len(results) == n - 1
+    for s, q in enumerate(results, start=1):
+        for i in range(n):
+            k = (i + s) % n  # member k on input row i
+            want = critics(obs[i], act[i])[k]
+            torch.testing.assert_close(q[i], want)

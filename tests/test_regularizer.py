@@ -43,7 +43,8 @@ def test_per_actor_batches_use_actor_is_states_for_every_partner():
     n, b, d = 3, 4, 5
     cross = torch.rand(n, n, b, d)  # cross[k, i] = actor k on actor i's batch
     phi = cross[torch.arange(n), torch.arange(n)].clone().requires_grad_(True)
-    got = distinguishability(phi, cross)
+    others = cross.sum(0) - cross[torch.arange(n), torch.arange(n)]  # [i] = sum over k != i of cross[k, i]
+    got = distinguishability(phi, others)
     for i in range(n):
         want = sum((cross[i, i] * cross[k, i]).sum(-1).mean() for k in range(n) if k != i)
         torch.testing.assert_close(got[i], want)

@@ -27,6 +27,18 @@ def digest(directory: Path) -> dict[str, str]:
             for p in sorted(directory.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
+def test_compiled_runs_are_deterministic_and_learn_the_same_task(tiny, tmp_path):
+    """compile=true with inductor (about a minute to compile): same seed, same numbers; its own identity."""
+    cfg = tiny("compile=true")
+    train.run(cfg, tmp_path / "a")
+    train.run(cfg, tmp_path / "b")
+    pd.testing.assert_frame_equal(read_eval(tmp_path / "a"), read_eval(tmp_path / "b"))
+    assert json.loads((tmp_path / "a" / "result.json").read_text())["config"]["compile"] is True
+    with pytest.raises(RunDirectoryConflict, match="compile: stored True"):
+        train.run(tiny(), tmp_path / "a")
+
+
 def test_same_config_gives_identical_eval_csv(tiny, tmp_path):
     cfg = tiny()
     train.run(cfg, tmp_path / "a")
@@ -146,6 +158,7 @@ def test_termination_masks_the_bootstrap_and_truncation_does_not(tiny, horizon, 
     (["device=tpu"], "use auto, cpu, cuda or cuda:N"),
     (["env.id=RDR/Nope-v0"], "unknown env id 'RDR/Nope-v0'"),
     (["env.task_mode=sometimes"], "task_mode"),
+    (["algo=sac", "beta=0", "n_actors=1", "compile=true"], "compile=true: algo=sac does not support it"),
 ])
 def test_bad_input_is_refused_before_any_compute(tiny, tmp_path, overrides, message):
     with pytest.raises(ConfigError, match=message):

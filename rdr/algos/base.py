@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.config import AlgoConfig
-from rdr.nets import ActorEnsemble, CriticEnsemble, soft_update
+from rdr.nets import ActorEnsemble, CriticEnsemble, adam, off_diagonal, soft_update
 from rdr.regularizer import distinguishability, diversity_metrics
 
 
@@ -47,6 +47,7 @@ class Agent(ABC):
     config_class: ClassVar[type[AlgoConfig]]
     min_actors: ClassVar[int] = 1
     max_actors: ClassVar[int | None] = 1
+    compilable: ClassVar[bool] = False  # whether `compile=true` (torch.compile of the update) is supported
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
@@ -80,6 +81,10 @@ class Agent(ABC):
     def eval_act(self, obs: np.ndarray) -> np.ndarray:
         return self.act(obs, explore=False)
 
+    def compile(self, backend: str = "inductor") -> None:
+        """torch.compile the update; only algorithms with `compilable = True` implement it."""
+        raise NotImplementedError(f"{self.name} does not support compile=true")
+
     @abstractmethod
     def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:
         """One train() call of the reference, after each env step past the random start steps."""
@@ -107,6 +112,7 @@ class ActorCritic(Agent):
 
     paired: ClassVar[bool] = False
     uses_actor_target: ClassVar[bool] = True
+    compilable = True
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, n_actors: int, beta: float, device: torch.device,
                  seed: int) -> None:
@@ -121,8 +127,8 @@ class ActorCritic(Agent):
             if net is not None:
                 net.requires_grad_(False)
         # Adam is elementwise, so one Adam over stacked parameters is N independent Adams.
-        self.actor_opt = torch.optim.Adam(self.actors.parameters(), lr=cfg.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr)
+        self.actor_opt = adam(self.actors.parameters(), cfg.actor_lr)
+        self.critic_opt = adam(self.critics.parameters(), cfg.critic_lr)
         self.actor_params = list(self.actors.parameters())
         self.updates = 0
         # Which minibatch each critic and each actor trains on, and which critic scores each actor.
@@ -209,20 +215,44 @@ class ActorCritic(Agent):
         """L_i for every actor [N], on the states of actor i's minibatch."""
         if self.n_batches == 1:
             return distinguishability(phi)
-        with torch.no_grad():
-            _, cross = self.actors(batch.obs.reshape(-1, batch.obs.shape[-1]))  # [N, K*B, D]
-        return distinguishability(phi, cross.reshape(self.n_actors, self.n_batches, *phi.shape[1:]))
+        with torch.no_grad():  # actor k on minibatch i, k != i only: the diagonal is phi itself
+            others = sum(off_diagonal(self.n_actors, lambda obs: self.actors(obs)[1], batch.obs))
+        return distinguishability(phi, others)
 
     # ----- the update ----------------------------------------------------------------------------------
     def actor_update_due(self) -> bool:
         return self.updates % self.cfg.policy_freq == 0
 
+    def critic_objective(self, batch: Batch) -> Tensor:
+        """The summed critic loss against targets computed without gradients."""
+        with torch.no_grad():
+            y = self.critic_targets(batch)
+        return self.critic_loss(batch, y)
+
+    def actor_objective(self, batch: Batch) -> tuple[Tensor, dict[str, Tensor]]:
+        """The actors' summed loss (policy loss + beta * RDR) and its logged parts."""
+        obs = batch.obs[self.actor_batch]
+        actions, phi = self.actors(obs)
+        policy_loss = self.policy_loss(obs, actions).sum()
+        loss = policy_loss
+        logs = {"actor_loss": policy_loss.detach()}
+        if self.beta > 0:  # beta = 0 never calls the regulariser: the run is the base algorithm, exactly
+            rdr = self.rdr_loss(batch, phi).sum()
+            loss = loss + self.beta * rdr
+            logs["rdr_loss"] = rdr.detach()
+        return loss, logs
+
+    def compile(self, backend: str = "inductor") -> None:
+        """Opt-in (`compile=true`): torch.compile the two objectives; autograd, Adam and the Polyak step stay
+        eager. Inductor draws the smoothing noise with its own generator, so a compiled run is deterministic
+        per seed but not equal to the eager run (docs/performance.md)."""
+        self.critic_objective = torch.compile(self.critic_objective, backend=backend, dynamic=False)
+        self.actor_objective = torch.compile(self.actor_objective, backend=backend, dynamic=False)
+
     def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:
         self.updates += 1
         batch = buffer.sample(self.n_batches, self.cfg.batch_size)
-        with torch.no_grad():
-            y = self.critic_targets(batch)
-        critic_loss = self.critic_loss(batch, y)
+        critic_loss = self.critic_objective(batch)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
@@ -233,15 +263,7 @@ class ActorCritic(Agent):
         return logs
 
     def update_actors(self, batch: Batch) -> dict[str, Tensor]:
-        obs = batch.obs[self.actor_batch]
-        actions, phi = self.actors(obs)
-        policy_loss = self.policy_loss(obs, actions).sum()
-        loss = policy_loss
-        logs = {"actor_loss": policy_loss.detach()}
-        if self.beta > 0:  # beta = 0 never calls the regulariser: the run is the base algorithm, exactly
-            rdr = self.rdr_loss(batch, phi).sum()
-            loss = loss + self.beta * rdr
-            logs["rdr_loss"] = rdr.detach()
+        loss, logs = self.actor_objective(batch)
         # Gradients for the actors only: the critics' weight gradients would be computed and thrown away.
         grads = torch.autograd.grad(loss, self.actor_params)
         for p, g in zip(self.actor_params, grads):

@@ -15,6 +15,7 @@ from torch import Tensor
 from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch
 from rdr.config import AlgoConfig
+from rdr.nets import off_diagonal
 
 
 @dataclass
@@ -37,14 +38,10 @@ class DARC(ActorCritic):
         return nu * values.min(dim=0).values + (1.0 - nu) * values.max(dim=0).values
 
     def critic_loss(self, batch: Batch, y: Tensor) -> Tensor:
-        n, k, b = self.n_critics, self.n_batches, batch.rew.shape[-1]
-        # Every critic on every minibatch: q_all[m, i] = Q_m on minibatch i. Critic i trains on q_all[i, i].
-        q_all = self.critics(batch.obs.reshape(k * b, -1), batch.act.reshape(k * b, -1)).reshape(n, k, b)
-        own = torch.arange(n, device=q_all.device)
-        q = q_all[own, own]  # [N, B]
+        q = self.critics(batch.obs, batch.act)  # [N, B]: critic i on minibatch i, the only values with gradients
         td = ((q - y) ** 2).mean(dim=-1)
         # lambda * mean over j != i of MSE(Q_i, stopgrad(Q_j)) on minibatch i; for N = 2 the reference term.
-        others = q_all.detach().transpose(0, 1)  # [i, j, B] = Q_j on minibatch i
-        gap = ((q.unsqueeze(1) - others) ** 2).mean(dim=-1)  # [i, j]
-        reg = (gap.sum(dim=1) - gap.diagonal()) / (n - 1)
+        with torch.no_grad():
+            others = off_diagonal(self.n_critics, self.critics, batch.obs, batch.act)  # Q_{i+s} on minibatch i
+        reg = sum(((q - q_other) ** 2).mean(dim=-1) for q_other in others) / (self.n_critics - 1)
         return (td + self.cfg.reg * reg).sum()

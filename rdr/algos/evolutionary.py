@@ -30,7 +30,7 @@ from torch import Tensor, nn
 from rdr.algos.base import ActorCritic, Agent, EnvSpec
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.config import AlgoConfig
-from rdr.nets import ActorEnsemble, soft_update
+from rdr.nets import ActorEnsemble, adam, soft_update
 from rdr.population import make_strategy
 from rdr.regularizer import distinguishability
 
@@ -105,7 +105,7 @@ class GradientLearner(ActorCritic):
             for net in (self.actors, self.actor_target):
                 for mine, theirs in zip(net.parameters(), self.population.parameters()):
                     mine.copy_(theirs[slot : slot + 1])
-        self.actor_opt = torch.optim.Adam(self.actor_params, lr=self.cfg.actor_lr)
+        self.actor_opt = adam(self.actor_params, self.cfg.actor_lr)
 
     def store(self) -> None:
         """The trained actor back into its population slot."""

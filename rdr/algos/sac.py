@@ -15,7 +15,7 @@ from torch import Tensor, nn
 from rdr.algos.base import ActorCritic, EnvSpec
 from rdr.buffer import Batch
 from rdr.config import AlgoConfig
-from rdr.nets import GaussianActorEnsemble
+from rdr.nets import GaussianActorEnsemble, adam
 
 
 @dataclass
@@ -32,6 +32,7 @@ class SACConfig(AlgoConfig):
 
 class SAC(ActorCritic):
     name = "sac"
+    compilable = False  # its actor step (with the temperature) is its own, not the shared objective
     config_class = SACConfig
     uses_actor_target = False
 
@@ -39,7 +40,7 @@ class SAC(ActorCritic):
                  seed: int) -> None:
         super().__init__(spec, cfg, n_actors, beta, device, seed)
         self.log_alpha = torch.tensor(float(np.log(cfg.init_alpha)), device=device, requires_grad=True)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
+        self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr)
         self.target_entropy = -float(spec.act_dim)
 
     def build_actors(self) -> nn.Module:

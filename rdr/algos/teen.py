@@ -27,7 +27,7 @@ from torch.nn import functional as F
 from rdr.algos.base import ActorCritic, EnvSpec
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.config import AlgoConfig
-from rdr.nets import CriticEnsemble, EnsembleMLP
+from rdr.nets import CriticEnsemble, EnsembleMLP, adam
 
 VARIANTS = ("full", "no_disc")
 LOG_D_FLOOR = math.log(1e-3)  # log D is clipped here, so one confident "not k" cannot dominate the reward
@@ -43,6 +43,7 @@ class TEENConfig(AlgoConfig):
 
 class TEEN(ActorCritic):
     name = "teen"
+    compilable = False  # untested with the discriminator step around the shared update
     config_class = TEENConfig
     min_actors = 2
     max_actors = None
@@ -59,7 +60,7 @@ class TEEN(ActorCritic):
         self.n_critics = 2 * n
         self.critics = CriticEnsemble(2 * n, spec.obs_dim, spec.act_dim, cfg.hidden).to(device)
         self.critic_target = copy.deepcopy(self.critics).requires_grad_(False)
-        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr)
+        self.critic_opt = adam(self.critics.parameters(), cfg.critic_lr)
         self.critic_batch = torch.arange(2 * n, device=device) % n
         self.actor_critic = slice(0, n)  # actor k follows its first head Q_k1
         self.member = self.draw_member()
@@ -70,7 +71,7 @@ class TEEN(ActorCritic):
         self.own_steps = 0
         if cfg.teen_variant == "full":
             self.discriminator = EnsembleMLP(1, spec.obs_dim + spec.act_dim, cfg.hidden, n).to(device)
-            self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.disc_lr)
+            self.disc_opt = adam(self.discriminator.parameters(), cfg.disc_lr)
 
     # ----- acting ---------------------------------------------------------------------------------------
     def draw_member(self) -> int:
