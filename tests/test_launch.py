@@ -24,6 +24,11 @@ def group(name: str) -> list[str]:
     return sorted(p.stem for p in (CONF / name).glob("*.yaml"))
 
 
+# Small networks keep the subprocess runs to seconds; as command-line overrides they add one run-path segment.
+SMALL = ["algo.hidden=[16]", "algo.batch_size=16"]
+SMALL_SEGMENT = "algo.batch_size=16,algo.hidden=[16]"
+
+
 def launch(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.run([sys.executable, str(ROOT / "launch.py"), *args], cwd=cwd, env=env,
@@ -69,7 +74,7 @@ def test_misspelt_keys_and_wrong_types_fail_at_compose_time(override):
 
 
 def test_sweep_runs_every_job_into_its_own_directory_and_a_rerun_skips_them(tmp_path):
-    args = ["-m", "algo=darc", "env=nav2d_v1,nav2d_v2", "beta=0,0.001", "seed=0,1", "budget=smoke",
+    args = ["-m", "algo=darc", "env=nav2d_v1,nav2d_v2", "beta=0,0.001", "seed=0,1", "budget=smoke", *SMALL,
             f"run_root={tmp_path}", "progress=false"]
     done = launch(*args, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -79,7 +84,7 @@ def test_sweep_runs_every_job_into_its_own_directory_and_a_rerun_skips_them(tmp_
     assert {r["status"] for r in records} == {"completed"}
     assert {(r["env"], r["beta"], r["seed"]) for r in records} == {
         (e, b, s) for e in ("nav2d_v1", "nav2d_v2") for b in (0.0, 0.001) for s in (0, 1)}
-    run = tmp_path / "default" / "darc" / "nav2d_v2" / "beta0.001-n2" / "seed1"
+    run = tmp_path / "default" / "darc" / "nav2d_v2" / "beta0.001-n2" / SMALL_SEGMENT / "seed1"
     assert (run / ".hydra" / "overrides.yaml").exists() and (run / "eval.csv").exists()
     assert not (run / ".hydra_pending").exists()
     again = launch(*args, cwd=tmp_path)
@@ -87,7 +92,7 @@ def test_sweep_runs_every_job_into_its_own_directory_and_a_rerun_skips_them(tmp_
 
 
 def test_a_run_directory_of_another_config_is_refused_by_launch(tmp_path):
-    common = [f"run_root={tmp_path}", "progress=false"]
+    common = [f"run_root={tmp_path}", "progress=false", *SMALL]
     assert launch("budget=smoke", *common, cwd=tmp_path).returncode == 0
     before = sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*") if p.is_file())
     # The budget is not part of the run path: the same directory, another experiment.
@@ -104,10 +109,10 @@ def test_a_run_directory_of_another_config_is_refused_by_launch(tmp_path):
 
 
 def test_darc_with_rdr_learns_2dnav_v1(tmp_path):
-    """A short run must beat a uniformly random policy by a wide margin (random: about -2000)."""
-    done = launch("budget=demo", "budget.total_steps=3000", "budget.start_steps=1000", "budget.eval_every=500",
-                  "budget.final_window=1000", "budget.eval_episodes=1", "threads=1", f"run_root={tmp_path}",
-                  "progress=false", cwd=tmp_path)
+    """A short run must beat a uniformly random policy by a wide margin (random: about -1250)."""
+    done = launch("budget=demo", "algo.hidden=[64,64]", "budget.total_steps=3000", "budget.start_steps=1000",
+                  "budget.eval_every=500", "budget.final_window=1000", "budget.eval_episodes=1", "threads=1",
+                  f"run_root={tmp_path}", "progress=false", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(next(tmp_path.rglob("result.json")).read_text())
     random_return = float(np.mean(random_returns("RDR/Nav2D-v1", episodes=3, seed=100)))
@@ -133,19 +138,20 @@ def test_sweeping_any_other_key_gives_each_value_its_own_directory(tmp_path):
 
 
 def test_a_diverging_job_does_not_touch_the_others_and_status_reports_it(tmp_path):
-    done = launch("-m", "algo.critic_lr=0.001,1e30", "budget=smoke", f"run_root={tmp_path}", "progress=false",
-                  cwd=tmp_path)
+    done = launch("-m", "algo.critic_lr=0.001,1e30", "algo.hidden=[16]", "budget=smoke", f"run_root={tmp_path}",
+                  "progress=false", cwd=tmp_path)
     assert done.returncode != 0  # Hydra reports the failed job after running the whole batch
     statuses = {p.parent.parent.name: json.loads(p.read_text())["status"]
                 for p in (tmp_path / "default").rglob("result.json")}
-    assert statuses == {"algo.critic_lr=0.001": "completed", "algo.critic_lr=1e+30": "diverged"}
+    assert statuses == {"algo.critic_lr=0.001,algo.hidden=[16]": "completed",
+                        "algo.critic_lr=1e+30,algo.hidden=[16]": "diverged"}
     report = subprocess.run([sys.executable, "-m", "analysis", "status", str(tmp_path / "default")], cwd=ROOT,
                             capture_output=True, text=True, timeout=120)
     assert "diverged" in report.stdout and "completed" in report.stdout
 
 
 def test_submitit_local_runs_the_slurm_code_path(tmp_path):
-    done = launch("-m", "launcher=submitit_local", "seed=0,1", "budget=smoke", f"run_root={tmp_path}",
+    done = launch("-m", "launcher=submitit_local", "seed=0,1", "budget=smoke", *SMALL, f"run_root={tmp_path}",
                   "progress=false", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
     records = [json.loads(p.read_text()) for p in (tmp_path / "default").rglob("result.json")]
