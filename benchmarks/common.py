@@ -170,7 +170,7 @@ def machine() -> dict:
     return {"cpu": cpu, "cores": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
             "torch": torch.__version__, "numpy": np.__version__, "python": sys.version.split()[0],
             "torch_threads": torch.get_num_threads(),
-            "env": {k: os.environ[k] for k in sorted(os.environ) if k.startswith(("MALLOC_", "OMP_", "MKL_"))}}
+            "env": {k: os.environ[k] for k in sorted(os.environ) if k.startswith(("MALLOC_", "OMP_", "MKL_", "GOMP_"))}}
 
 
 # ----- the project's loop, through its real code path ------------------------------------------------------

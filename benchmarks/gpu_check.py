@@ -6,8 +6,9 @@
 Measures, on random HalfCheetah-shaped transitions (obs 17, act 6) in a CUDA replay buffer: TD3 (N = 1),
 DARC + RDR and CAL + RDR (N = 2 and 25, when the algorithm exists), and N = 25 independent actor-critic pairs
 (the CPU scaling probe). Each figure: warm-up updates, then `--repeats` chunks of `--updates` updates between
-torch.cuda.synchronize() calls: ms per update median [min, max]. Also: fused Adam at N = 25, and a check
-that the update makes no host synchronisation (torch.cuda.set_sync_debug_mode). Needs torch, numpy and
+torch.cuda.synchronize() calls: ms per update median [min, max]. Also: with --compile, TD3 and DARC at N = 25
+with compile=true (torch.compile of the update's objectives), and a check that the update makes no host
+synchronisation (torch.cuda.set_sync_debug_mode). Needs torch, numpy and
 omegaconf (rdr's imports), not Hydra or gymnasium. Without a CUDA device it says so and exits 0.
 """
 
@@ -40,7 +41,7 @@ def buffer(size: int, device: torch.device):
     return buf
 
 
-def agent(name: str, n: int, beta: float, device: torch.device, fused: bool = False):
+def agent(name: str, n: int, beta: float, device: torch.device, compiled: bool = False):
     from rdr.algos import REGISTRY, EnvSpec
 
     spec = EnvSpec(OBS, ACT, np.ones(ACT, np.float32))
@@ -52,10 +53,8 @@ def agent(name: str, n: int, beta: float, device: torch.device, fused: bool = Fa
     else:
         cls = REGISTRY[name]
         a = cls(spec, cls.config_class(name=name), n, beta, device, 0)
-    if fused:
-        for attr in ("actor_opt", "critic_opt"):
-            group = getattr(a, attr).param_groups[0]
-            setattr(a, attr, torch.optim.Adam(group["params"], lr=group["lr"], fused=True))
+    if compiled:
+        a.compile()
     return a
 
 
@@ -109,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warm", type=int, default=10)
     p.add_argument("--large", type=int, default=25, help="the large actor count")
     p.add_argument("--device", default="cuda", help="cpu only to dry-run this script's logic")
+    p.add_argument("--compile", action="store_true", help="also TD3 and DARC N = large with compile=true")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -124,18 +124,20 @@ def main(argv: list[str] | None = None) -> int:
     cases = [("td3", 1, 0.0, False)]
     for name in ("darc", "cal"):
         if name in REGISTRY:
-            cases += [(name, 2, 0.001, False), (name, big, 0.001, False), (name, big, 0.001, True)]
-    cases += [("pairs", big, 0.0, False), ("pairs", big, 0.0, True)]
+            cases += [(name, 2, 0.001, False), (name, big, 0.001, False)]
+    cases += [("pairs", big, 0.0, False)]
+    if args.compile:
+        cases += [("td3", 1, 0.0, True), ("darc", big, 0.001, True)]
     name_of_device = torch.cuda.get_device_name(0) if cuda else "cpu (dry run)"
     summary = {"cuda": cuda, "device": name_of_device, "torch": torch.__version__,
                "tf32_matmul": torch.backends.cuda.matmul.allow_tf32,
                "missing": [n for n in ("darc", "cal") if n not in REGISTRY], "results": {}}
     t0 = time.perf_counter()
-    for name, n, beta, fused in cases:
-        key = f"{name} N={n}" + (" fused Adam" if fused else "")
+    for name, n, beta, compiled in cases:
+        key = f"{name} N={n}" + (" compiled" if compiled else "")
         a = None
         try:
-            a = agent(name, n, beta, device, fused)
+            a = agent(name, n, beta, device, compiled)
             entry = measure(a, buf, args.updates if n < big else max(1, args.updates // 2), args.repeats, args.warm)
             entry["gflop_per_update"] = flops(a, buf) / 1e9
             entry["tflops"] = entry["gflop_per_update"] * entry["updates_per_s"] / 1e3

@@ -1,7 +1,8 @@
-"""Prototypes of the performance levers, applied to a live agent without editing rdr/ (monkeypatching).
+"""Performance levers applied to a live agent (monkeypatching), to measure them next to the code as it is.
 
-Each lever is a function agent -> None. docs/performance.md gives the equivalent diff of rdr/ for the ones
-worth keeping; the benchmark measures them next to the unchanged code.
+Each lever is a function agent -> None: the alternatives rdr/ did not take (for-loop or foreach Adam,
+backward() in the actor step, a leaner act()) and the opt-in torch.compile. docs/performance.md records
+what each gave; the levers that helped (fused Adam, DARC without discarded work) are now rdr/'s code.
 """
 
 from __future__ import annotations
@@ -24,9 +25,9 @@ def _replace_adam(agent: ActorCritic, **options) -> None:
         setattr(agent, name, torch.optim.Adam(group["params"], lr=group["lr"], **options))
 
 
-def fused_adam(agent: ActorCritic) -> None:
-    """torch.optim.Adam(fused=True): one kernel per parameter tensor (CPU kernel since torch 2.4)."""
-    _replace_adam(agent, fused=True)
+def forloop_adam(agent: ActorCritic) -> None:
+    """torch.optim.Adam's CPU default (a Python loop over parameters), which rdr.nets.adam replaced."""
+    _replace_adam(agent, foreach=False, fused=False)
 
 
 def foreach_adam(agent: ActorCritic) -> None:
@@ -39,15 +40,7 @@ def plain_backward(agent: ActorCritic) -> None:
     autograd.grad(loss, actor_params): what base.py avoids, to measure what avoiding it is worth."""
 
     def update_actors(self: ActorCritic, batch: Batch) -> dict[str, Tensor]:
-        obs = batch.obs[self.actor_batch]
-        actions, phi = self.actors(obs)
-        policy_loss = self.policy_loss(obs, actions).sum()
-        loss = policy_loss
-        logs = {"actor_loss": policy_loss.detach()}
-        if self.beta > 0:
-            rdr = self.rdr_loss(batch, phi).sum()
-            loss = loss + self.beta * rdr
-            logs["rdr_loss"] = rdr.detach()
+        loss, logs = self.actor_objective(batch)
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward()  # the critics' .grad is cleared by critic_opt.zero_grad(set_to_none=True) next update
         self.actor_opt.step()
@@ -57,47 +50,8 @@ def plain_backward(agent: ActorCritic) -> None:
 
 
 def compiled(agent: ActorCritic) -> None:
-    """Opt-in torch.compile (inductor) of the two loss computations; autograd, Adam and the Polyak step stay
-    eager. Inductor draws the smoothing noise with its own generator, so runs are not bit-identical to eager."""
-
-    def critic_objective(batch: Batch) -> Tensor:
-        with torch.no_grad():
-            y = agent.critic_targets(batch)
-        return agent.critic_loss(batch, y)
-
-    def actor_objective(batch: Batch) -> tuple[Tensor, Tensor]:
-        obs = batch.obs[agent.actor_batch]
-        actions, phi = agent.actors(obs)
-        policy_loss = agent.policy_loss(obs, actions).sum()
-        loss = policy_loss + agent.beta * agent.rdr_loss(batch, phi).sum() if agent.beta > 0 else policy_loss
-        return loss, policy_loss
-
-    critic_fn = torch.compile(critic_objective, dynamic=False)
-    actor_fn = torch.compile(actor_objective, dynamic=False)
-
-    def update(self: ActorCritic, buffer: ReplayBuffer) -> dict[str, Tensor]:
-        self.updates += 1
-        batch = buffer.sample(self.n_batches, self.cfg.batch_size)
-        critic_loss = critic_fn(batch)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
-        logs = {"critic_loss": critic_loss.detach()}
-        if self.actor_update_due():
-            loss, policy_loss = actor_fn(batch)
-            for p, g in zip(self.actor_params, torch.autograd.grad(loss, self.actor_params)):
-                p.grad = g
-            self.actor_opt.step()
-            logs["actor_loss"] = policy_loss.detach()
-            self.update_targets()
-        return logs
-
-    agent.update = types.MethodType(update, agent)
-
-
-def compiled_fused(agent: ActorCritic) -> None:
-    fused_adam(agent)
-    compiled(agent)
+    """The opt-in `compile=true` (ActorCritic.compile: inductor on the two objectives)."""
+    agent.compile()
 
 
 def fast_act(agent: ActorCritic) -> None:
@@ -117,47 +71,8 @@ def fast_act(agent: ActorCritic) -> None:
     agent.act = types.MethodType(act, agent)
 
 
-def cross_rolls(n: int, fn, *inputs: Tensor) -> list[Tensor]:
-    """For s = 1..n-1, fn on the inputs rolled by s along the member axis, rolled back: row i of result s is
-    member (i + s) mod n evaluated on minibatch i. Together: every off-diagonal (member, minibatch) pair once."""
-    return [fn(*(x.roll(s, 0) for x in inputs)).roll(-s, 0) for s in range(1, n)]
-
-
-def lean_darc(agent: ActorCritic) -> None:
-    """DARC's update without the work whose result is discarded (same math, rounding order may differ):
-
-    - critic loss: critic i with gradients on its own minibatch only ([N, B], per member); the other critics'
-      values on minibatch i, which the regulariser detaches anyway, under no_grad and only off the diagonal.
-      Now: every critic on every minibatch with gradients, then the diagonal: the backward runs over N x K x B rows.
-    - RDR cross term (paired layout): actor k on minibatch i for k != i only, under no_grad; now every actor on
-      every minibatch, the diagonal subtracted again."""
-
-    def critic_loss(self: ActorCritic, batch: Batch, y: Tensor) -> Tensor:
-        n = self.n_critics
-        q = self.critics(batch.obs, batch.act)  # [N, B]: critic i on minibatch i
-        td = ((q - y) ** 2).mean(dim=-1)
-        with torch.no_grad():
-            others = cross_rolls(n, self.critics, batch.obs, batch.act)  # Q_{i+s} on minibatch i
-        reg = sum(((q - o) ** 2).mean(dim=-1) for o in others) / (n - 1)
-        return (td + self.cfg.reg * reg).sum()
-
-    def rdr_loss(self: ActorCritic, batch: Batch, phi: Tensor) -> Tensor:
-        with torch.no_grad():
-            others = sum(cross_rolls(self.n_actors, lambda o: self.actors(o)[1], batch.obs[self.actor_batch]))
-        return (phi * others).sum(dim=-1).mean(dim=-1)
-
-    agent.critic_loss = types.MethodType(critic_loss, agent)
-    if agent.n_batches == agent.n_actors:
-        agent.rdr_loss = types.MethodType(rdr_loss, agent)
-
-
-def lean_darc_fused(agent: ActorCritic) -> None:
-    fused_adam(agent)
-    lean_darc(agent)
-
-
-LEVERS = {"fused": fused_adam, "foreach": foreach_adam, "backward": plain_backward, "compiled": compiled,
-          "compiled+fused": compiled_fused, "lean": lean_darc, "lean+fused": lean_darc_fused, "fast_act": fast_act}
+LEVERS = {"forloop": forloop_adam, "foreach": foreach_adam, "backward": plain_backward, "compiled": compiled,
+          "fast_act": fast_act}
 
 
 # ----- the scaling probe: N independent actor-critic pairs, batched against a loop of nn.Modules ------------

@@ -4,8 +4,9 @@ same sweep run one job after another with 2 torch threads (the default basic lau
     python -m benchmarks.sweep                       # 3 rounds of: joblib, serial threads=2 (+ the variants below)
     python -m benchmarks.sweep --modes joblib,serial2 --rounds 3 --total-steps 2000
 
-Modes: joblib (launcher=local), serial2 (threads=2), serial1 (threads=1), serial2_passive (threads=2 with
-OMP_WAIT_POLICY=PASSIVE in the environment), joblib_passive. Each sweep is `python launch.py -m ...` in a
+Modes: joblib (launcher=local), serial2 (threads=2), serial1 (threads=1), serial2_spin (threads=2 with
+GOMP_SPINCOUNT=300000: libgomp's own default spinning, which launch.py replaces by OMP_WAIT_POLICY=PASSIVE
+when neither variable is set). Each sweep is `python launch.py -m ...` in a
 fresh run_root under /tmp; the wall time covers the whole command (Hydra start-up, every job, evaluation).
 CPU time is that of all the sweep's processes (RUSAGE_CHILDREN).
 """
@@ -31,8 +32,7 @@ MODES = {
     "joblib": (["launcher=local"], {}),
     "serial2": (["threads=2"], {}),
     "serial1": (["threads=1"], {}),
-    "serial2_passive": (["threads=2"], {"OMP_WAIT_POLICY": "PASSIVE"}),
-    "joblib_passive": (["launcher=local"], {"OMP_WAIT_POLICY": "PASSIVE"}),
+    "serial2_spin": (["threads=2"], {"GOMP_SPINCOUNT": "300000"}),
 }
 
 
@@ -45,7 +45,7 @@ def run_sweep(mode: str, root: Path, args) -> dict:
            f"budget.final_window={args.eval_every}", "budget.eval_episodes=1",
            f"budget.checkpoint_every={args.total_steps}", "budget.log_every=1000", "progress=false",
            f"run_root={root}", f"sweep={mode}"]
-    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"} | env_extra
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")} | env_extra
     r0, w0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - w0

@@ -10,10 +10,10 @@ Sections (--sections, comma-separated; default: all but `env` in --quick, all ot
   matmul   plain GEMM GFLOP/s at the update's shapes (mm 256x256x256, bmm of N such): the roofline
   loop     env-steps/s after learning starts, on HalfCheetah-v5, interleaved round by round:
            the project's TD3 (rdr.train.Trainer on a composed config), SB3's TD3 (matched hyperparameters),
-           DARC + RDR (2 actors), CCEP (5 actors), CMAES (10 actors), and the project's TD3/DARC with fused Adam
+           DARC + RDR (2 actors), CCEP (5 actors), CMAES (10 actors), TD3 with compile=true (--compile)
   scaling  N = 1, 2, 5, 10, 25 actor-critic pairs: the batched ensemble against a loop of nn.Modules
-  levers   one agent update per variant, interleaved: Adam (for-loop / foreach / fused), autograd.grad vs
-           backward in the actor step, threads 1 vs 2, opt-in torch.compile (--compile)
+  levers   one agent update per variant, interleaved: the code as is (fused Adam) against for-loop and
+           foreach Adam, backward() in the actor step, threads 1 vs 2, the opt-in torch.compile (--compile)
   acting   per-env-step overhead: env.step, act() (TD3, DARC's critic-scored select, CCEP), buffer add
   env      launcher-level settings in fresh processes: glibc malloc thresholds, OMP_WAIT_POLICY
   storage  replay memory per transition now and with each observation stored once
@@ -125,7 +125,7 @@ def loop_cases(args, root: Path):
             obj.advance(start + gen)  # random start steps, then generation 1 and its gradient phase
             assert obj.agent.es.generation >= 1, "cmaes warm-up did not finish a generation"
             cases[name] = (obj, gen)
-        else:  # "td3", or "td3+fused": a case of `specs` with a lever of benchmarks/levers.py
+        else:  # "td3", or "td3+compiled": a case of `specs` with a lever of benchmarks/levers.py
             base, _, lever = name.partition("+")
             obj = ProjectLoop(specs[base], total, s, root, LEVERS[lever] if lever else None)
             obj.advance(s + args.warm)
@@ -138,7 +138,6 @@ def loop_costs() -> dict[str, dict]:
     """Per update (CMAES: per env step of a generation = 1 critic + 5 actor steps), at the loop's shapes:
     matmul FLOPs, and the CPU time of the same matmuls replayed as plain kernel calls (the matmul floor)."""
     from benchmarks.common import compose
-    from benchmarks.levers import lean_darc
     from rdr.algos import EnvSpec, agent_class
     from rdr.train import to_config
 
@@ -146,11 +145,9 @@ def loop_costs() -> dict[str, dict]:
     spec = EnvSpec(OBS, ACT, np.ones(ACT, np.float32))
     steps = {}
     for name, overrides, n in (("td3", ["algo=td3", "beta=0"], 1), ("darc_rdr", ["algo=darc"], 2),
-                               ("darc_rdr+lean", ["algo=darc"], 2), ("ccep5", ["algo=ccep"], 5)):
+                               ("ccep5", ["algo=ccep"], 5)):
         cfg = to_config(compose(*overrides, "env=halfcheetah"))
         agent = agent_class(cfg.algo.name)(spec, cfg.algo, n, cfg.beta, torch.device("cpu"), 0)
-        if name.endswith("+lean"):
-            lean_darc(agent)
         steps[name] = (lambda a=agent: [a.update(buf) for _ in range(2)], 2)
     cfg = to_config(compose("algo=cmaes", "env=halfcheetah"))
     cm = agent_class("cmaes")(spec, cfg.algo, 10, cfg.beta, torch.device("cpu"), 0)
@@ -167,9 +164,8 @@ def loop_costs() -> dict[str, dict]:
 
 
 def cost_of(costs: dict[str, dict], case: str) -> dict:
-    """A lever keeps its base's matmuls, except `lean`, which removes some."""
-    base = case.partition("+")[0]
-    return costs["darc_rdr+lean"] if "lean" in case else costs.get(case, costs[base])
+    """A lever keeps its base's matmuls."""
+    return costs.get(case, costs[case.partition("+")[0]])
 
 
 def section_loop(args, root: Path) -> dict:
@@ -217,7 +213,7 @@ def section_loop(args, root: Path) -> dict:
 
 # ----- scaling: batched ensemble against a loop of nn.Modules -------------------------------------------------
 def section_scaling(args) -> dict:
-    from benchmarks.levers import IndependentPairs, LoopPairs, fused_adam
+    from benchmarks.levers import IndependentPairs, LoopPairs
     from rdr.algos import EnvSpec
     from rdr.config import AlgoConfig
 
@@ -228,9 +224,7 @@ def section_scaling(args) -> dict:
     log(f"  load before: {load()}")
     for n in SCALING_N:
         torch.manual_seed(0)
-        variants = {"batched": IndependentPairs(spec, cfg, n, 0.0, torch.device("cpu"), 0)}
-        variants["batched+fused"] = IndependentPairs(spec, cfg, n, 0.0, torch.device("cpu"), 0)
-        fused_adam(variants["batched+fused"])
+        variants = {"batched": IndependentPairs(spec, cfg, n, 0.0, torch.device("cpu"), 0)}  # fused Adam
         bound = variants["batched"].max_action
         variants["loop"] = LoopPairs(n, OBS, ACT, list(cfg.hidden), bound, cfg)
         variants["loop+fused"] = LoopPairs(n, OBS, ACT, list(cfg.hidden), bound, cfg, fused=True)
@@ -251,7 +245,7 @@ def section_scaling(args) -> dict:
         for k, sr in series.items():
             entry[k] = sr.summary()
             entry[k]["gflops_cpu"] = entry[k]["cpu_rate"]["median"] * (fl if k.startswith("loop") else fb) / 1e9
-        for a, b in (("batched", "loop"), ("batched+fused", "loop"), ("batched+fused", "loop+fused")):
+        for a, b in (("batched", "loop"), ("batched", "loop+fused")):
             entry[f"{a} / {b}"] = ratios(series[a], series[b])
             entry[f"{a} / {b} (CPU)"] = ratios(series[a], series[b], cpu=True)
         result[n] = entry
@@ -261,7 +255,7 @@ def section_scaling(args) -> dict:
         for k in series:
             log(f"      {k:14s} updates/s {fmt(entry[k]['rate'], 2)}, per CPU-s {fmt(entry[k]['cpu_rate'], 2)} "
                 f"({entry[k]['gflops_cpu']:.1f} GFLOP per CPU-s), sys share {entry[k]['sys_share']['median']:.2f}")
-        for a, b in (("batched", "loop"), ("batched+fused", "loop"), ("batched+fused", "loop+fused")):
+        for a, b in (("batched", "loop"), ("batched", "loop+fused")):
             log(f"      {a} / {b}: {fmt(entry[f'{a} / {b}'], 2)} (per CPU-s {fmt(entry[f'{a} / {b} (CPU)'], 2)})")
         del variants
     return result
@@ -298,9 +292,9 @@ def same_numbers(name: str, n: int, beta: float, lever: str, buf, steps: int = 1
 def section_levers(args) -> dict:
     buf = random_buffer(OBS, ACT, 20_000)
     result = {}
-    compiled = ["compiled", "compiled+fused"] if args.compile else []
-    groups = [("td3", 1, 0.0, ["fused", "foreach", "backward", *compiled]),
-              ("darc", 2, 0.001, ["fused", "backward", "lean", "lean+fused"])]
+    compiled = ["compiled"] if args.compile else []
+    groups = [("td3", 1, 0.0, ["forloop", "foreach", "backward", *compiled]),
+              ("darc", 2, 0.001, ["forloop", "backward"])]
     for name, n, beta, levers in groups:
         log(f"  {name}: building variants (load {load()})")
         agents = {"as is": make_agent(name, n, beta, None)}
@@ -408,10 +402,12 @@ def child(spec: str, threads: int, updates: int) -> None:
 
 def section_env(args) -> dict:
     variants = {"default": {}, "malloc": MALLOC, "omp_passive": {"OMP_WAIT_POLICY": "PASSIVE"},
-                "malloc+omp_passive": {**MALLOC, "OMP_WAIT_POLICY": "PASSIVE"}}
-    clean = {e: v for e, v in os.environ.items() if not e.startswith(("MALLOC_", "OMP_WAIT"))}
+                "malloc+omp_passive": {**MALLOC, "OMP_WAIT_POLICY": "PASSIVE"},
+                "gomp_spincount_10k": {"GOMP_SPINCOUNT": "10000"}}
+    clean = {e: v for e, v in os.environ.items() if not e.startswith(("MALLOC_", "OMP_WAIT", "GOMP_"))}
     result = {}
-    for spec, updates in (("td3", args.lever_updates * 2), ("pairs25", max(3, args.lever_updates // 8))):
+    sizes = {"td3": args.lever_updates * 2, "pairs25": max(3, args.lever_updates // 8)}
+    for spec, updates in ((s, sizes[s]) for s in args.env_specs):
         for threads in (1, 2):
             names = list(variants) if threads == 2 else ["default", "malloc"]
             runs: dict[str, list[dict]] = {k: [] for k in names}
@@ -473,7 +469,7 @@ def section_storage(args) -> dict:
 
 # ----- main ----------------------------------------------------------------------------------------------------------
 SECTIONS = ("matmul", "loop", "scaling", "levers", "acting", "env", "storage")
-LOOP_CASES = ("td3", "sb3_td3", "darc_rdr", "ccep5", "cmaes10", "td3+fused", "darc_rdr+lean+fused", "ccep5+fused")
+LOOP_CASES = ("td3", "sb3_td3", "darc_rdr", "ccep5", "cmaes10", "td3+forloop")
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -491,6 +487,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--scaling-updates", type=int, default=None, help="updates per chunk at N = 1 (divided by N)")
     p.add_argument("--lever-updates", type=int, default=None)
     p.add_argument("--acting-calls", type=int, default=None)
+    p.add_argument("--env-specs", default="td3,pairs25", help="what the `env` section measures in fresh processes")
     p.add_argument("--compile", action="store_true", help="include torch.compile in `levers` (minutes to compile)")
     p.add_argument("--out", type=Path, default=None, help="write every number as JSON here")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
@@ -511,8 +508,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         if unknown:
             p.error(f"unknown sections {sorted(unknown)}; choose from {SECTIONS}")
     args.loop_cases = args.loop_cases.split(",")
-    if args.compile and "td3+compiled+fused" not in args.loop_cases:
-        args.loop_cases.append("td3+compiled+fused")
+    args.env_specs = args.env_specs.split(",")
+    if args.compile and "td3+compiled" not in args.loop_cases:
+        args.loop_cases.append("td3+compiled")
     return args
 
 

@@ -14,8 +14,8 @@ beta: 0.001        # weight of the RDR term; 0 = the base algorithm, untouched
 n_actors: null     # null = the algorithm's default (2 for double-actor methods, 1 for TD3/SAC)
 seed: 0
 device: auto       # auto (cuda if available), cpu, cuda, cuda:N
-threads: 1         # torch threads per run: small networks gain little from more, and oversubscribed
-                   # cores slow every run down many times over (null = torch's default)
+threads: ${rdr_default_threads:}  # torch threads per run: 2, or 1 on one core (rdr/config.py; the parallel
+                                   # launchers set 1 per job; null = torch's default, all cores)
 sweep: default     # names the directory runs/<sweep>/ that groups a sweep's runs
 run_root: runs
 progress: true     # progress bar on stderr

@@ -64,7 +64,7 @@ class Config:
     seed: int = 0
     device: str = "auto"
     compile: bool = False  # torch.compile the update (opt-in; changes the random draws, so part of the identity)
-    threads: int | None = 1
+    threads: int | None = 1  # conf/config.yaml gives launched runs rdr_default_threads (2 on two cores)
     sweep: str = "default"
     run_root: str = "runs"
     progress: bool = True
@@ -98,6 +98,14 @@ def cpu_count() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
+def default_threads() -> int:
+    """Torch threads of a run that does not set `threads`: 2, or 1 on a one-core allocation. Measured on a
+    quiet 2-core machine, 2 threads ran a TD3 update 1.57x and a 4-run serial sweep 1.25x faster than 1;
+    under load the OpenMP setting of launch.py keeps them from being slower (docs/performance.md).
+    Parallel launchers set 1 per job instead."""
+    return min(2, cpu_count())
+
+
 def register() -> None:
     from hydra.core.config_store import ConfigStore
 
@@ -111,3 +119,4 @@ def register() -> None:
     cs.store(group="budget", name="budget_schema", node=BudgetConfig)
     OmegaConf.register_new_resolver("rdr_run_path", run_path, replace=True)
     OmegaConf.register_new_resolver("rdr_cpu_count", cpu_count, replace=True)
+    OmegaConf.register_new_resolver("rdr_default_threads", default_threads, replace=True)
