@@ -169,3 +169,23 @@ def test_slurm_launcher_defaults_compose():
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("SlurmLauncher") and launcher.partition == "long"
     assert launcher.max_num_timeout > 0 and launcher.signal_delay_s >= 60 and launcher.cpus_per_task == 2
+
+
+@pytest.mark.parametrize(("user_env", "expected"), [({}, "PASSIVE"), ({"OMP_WAIT_POLICY": "ACTIVE"}, "ACTIVE"),
+                                                    ({"GOMP_SPINCOUNT": "1000"}, None)])
+def test_launch_sets_the_openmp_wait_policy_unless_the_user_did(user_env, expected):
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")} | user_env
+    probe = "import os, sys; import launch; print(os.environ.get('OMP_WAIT_POLICY'), 'torch' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == [str(expected), "True"]
+
+
+def test_runs_default_to_two_threads_and_parallel_launchers_to_one(monkeypatch):
+    import rdr.config
+
+    assert compose_config().threads == min(2, rdr.config.cpu_count())
+    assert compose_config("launcher=local").threads == 1
+    monkeypatch.setattr(rdr.config, "cpu_count", lambda: 1)
+    assert compose_config().threads == 1
