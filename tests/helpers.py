@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import torch
@@ -10,13 +13,33 @@ from hydra import compose, initialize_config_dir
 import rdr.config
 from rdr.nets import EnsembleMLP
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
 rdr.config.register()
 
 # A run small enough for unit tests of the loop: 300 steps, short episodes, small networks.
 TINY = ["budget=smoke", "budget.total_steps=300", "budget.start_steps=100", "budget.eval_every=100",
         "budget.final_window=100", "budget.eval_episodes=1", "budget.checkpoint_every=100", "budget.log_every=20",
         "env.max_episode_steps=50", "algo.hidden=[32,32]", "algo.batch_size=32", "progress=false", "threads=1"]
+
+
+# A run through launch.py that takes seconds: the smoke budget (300 steps) with 8-unit networks.
+SMOKE = ["budget=smoke", "algo.hidden=[8]", "algo.batch_size=8", "threads=1"]
+
+
+def launch_run(tmp_path: Path, *overrides: str, timeout: int = 600) -> dict:
+    """`python launch.py OVERRIDES` into tmp_path, which must end up holding exactly one run: its result.json."""
+    cmd = [sys.executable, "launch.py", *overrides, f"run_root={tmp_path}", "progress=false"]
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert done.returncode == 0, done.stderr[-3000:]
+    (result,) = tmp_path.rglob("result.json")
+    return json.loads(result.read_text())
+
+
+def train_columns(tmp_path: Path) -> set[str]:
+    """The columns of the one train.csv below tmp_path."""
+    (train,) = tmp_path.rglob("train.csv")
+    return set(train.read_text().splitlines()[0].split(","))
 
 
 def compose_config(*overrides: str):

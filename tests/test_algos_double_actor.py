@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import actor_action, compose_config, member_forward, q_value
+from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value
 from omegaconf import OmegaConf
 
 import rdr.algos.base
@@ -614,11 +614,8 @@ def test_serda_config_takes_a_base_and_its_params():
     ["algo=cal", "n_actors=5"],
     ["algo=cal_reference", "beta=0"]], ids=lambda o: "-".join(o[:2]))
 def test_smoke_run_through_launch(tmp_path, overrides):
-    command = [sys.executable, str(ROOT / "launch.py"), *overrides, "budget=smoke", f"run_root={tmp_path}",
-               "progress=false", "threads=1", "algo.hidden=[8]", "algo.batch_size=8", "env.max_episode_steps=50"]
-    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert "final return" in done.stdout
+    result = launch_run(tmp_path, *overrides, *SMOKE, "env.max_episode_steps=50")
+    assert result["status"] == "completed" and result["steps"] == 300 and math.isfinite(result["final_return"])
 
 
 def test_serda_resumes_exactly_after_a_kill(tmp_path):

@@ -8,16 +8,13 @@ from __future__ import annotations
 
 import copy
 import io
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from helpers import actor_action, compose_config, member_forward, q_value
+from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value, train_columns
 from omegaconf import OmegaConf
 
 import rdr.algos.base
@@ -27,7 +24,6 @@ from rdr.algos.teen import TEEN, TEENConfig
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.envs import make_env
 
-ROOT = Path(__file__).resolve().parents[1]
 SPEC = EnvSpec(obs_dim=2, act_dim=2, max_action=np.full(2, 0.1, dtype=np.float32))
 MAX_A, GAMMA = 0.1, 0.99
 CPU = torch.device("cpu")
@@ -387,23 +383,13 @@ def test_config_composes(name: str, config_class: type, actors: int) -> None:
         assert cfg.algo.teen_variant == "full"
 
 
-def launch(tmp_path: Path, *overrides: str, timeout: int = 600) -> dict:
-    cmd = [sys.executable, "launch.py", *overrides, f"run_root={tmp_path}", "progress=false"]
-    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    assert done.returncode == 0, done.stderr[-3000:]
-    (result,) = tmp_path.rglob("result.json")
-    return json.loads(result.read_text())
-
-
 @pytest.mark.parametrize("name", ["ccep", "teen"])
 def test_smoke_run_through_launch(name: str, tmp_path: Path) -> None:
-    result = launch(tmp_path, f"algo={name}", "budget=smoke", "env.max_episode_steps=50", "algo.hidden=[8]",
-                    "algo.batch_size=8", "threads=1")
+    result = launch_run(tmp_path, f"algo={name}", *SMOKE, "env.max_episode_steps=50")
     assert result["status"] == "completed" and result["steps"] == 300 and math.isfinite(result["final_return"])
-    (train,) = tmp_path.rglob("train.csv")
-    header = train.read_text().splitlines()[0].split(",")
-    assert {"critic_loss", "actor_loss", "rdr_loss"} <= set(header)
-    assert name != "teen" or "disc_loss" in header
+    columns = train_columns(tmp_path)
+    assert {"critic_loss", "actor_loss", "rdr_loss"} <= columns
+    assert name != "teen" or "disc_loss" in columns
 
 
 @pytest.mark.slow
@@ -412,7 +398,7 @@ def test_smoke_run_through_launch(name: str, tmp_path: Path) -> None:
 def test_learns_nav2d_v1(overrides: list[str], tmp_path: Path) -> None:
     """An untrained actor scores about -2000 on 2DNav-v1 (uniform random actions: -1246 +- 320); a
     learned one reaches the goal (above -60)."""
-    result = launch(tmp_path, *overrides, "env=nav2d_v1", "budget.total_steps=8000", "budget.start_steps=1000",
+    result = launch_run(tmp_path, *overrides, "env=nav2d_v1", "budget.total_steps=8000", "budget.start_steps=1000",
                     "budget.eval_every=1000", "budget.final_window=2000", "budget.eval_episodes=1",
                     "algo.hidden=[64,64]", "threads=1", timeout=3600)
     print(overrides, "final return", result["final_return"])

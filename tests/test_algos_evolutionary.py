@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import actor_action, compose_config, member_forward, q_value
+from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value, train_columns
 from omegaconf import OmegaConf
-from test_algos_ensemble import assert_states_equal, drive, explode, jitter, launch, roundtrip
+from test_algos_ensemble import assert_states_equal, drive, explode, jitter, roundtrip
 
 import rdr.algos.evolutionary as evolutionary
 from rdr.algos import EnvSpec, agent_class
@@ -252,12 +252,9 @@ def test_n_grad_must_fit_the_population() -> None:
 @pytest.mark.parametrize("name", ["cmaes", "cepg"])
 def test_smoke_run_through_launch(name: str, tmp_path: Path) -> None:
     """10-step episodes, so that generation 0 ends at step 200 and generation 1 gets gradient steps."""
-    result = launch(tmp_path, f"algo={name}", "budget=smoke", "env.max_episode_steps=10", "algo.hidden=[8]",
-                    "algo.batch_size=8", "threads=1")
+    result = launch_run(tmp_path, f"algo={name}", *SMOKE, "env.max_episode_steps=10")
     assert result["status"] == "completed" and result["steps"] == 300 and math.isfinite(result["final_return"])
-    (train,) = tmp_path.rglob("train.csv")
-    header = train.read_text().splitlines()[0].split(",")
-    assert {"generation", "fitness_mean", "critic_loss", "actor_loss", "rdr_loss"} <= set(header)
+    assert {"generation", "fitness_mean", "critic_loss", "actor_loss", "rdr_loss"} <= train_columns(tmp_path)
 
 
 @pytest.mark.slow
@@ -266,7 +263,7 @@ def test_learns_nav2d_v1(name: str, tmp_path: Path) -> None:
     """An untrained actor scores about -2000 on 2DNav-v1 (uniform random actions: -1246 +- 320).
     A generation is 10 episodes of 1000 steps, so the budget holds the gradient-free generation 0 and
     three generations with gradient steps."""
-    result = launch(tmp_path, f"algo={name}", "env=nav2d_v1", "budget.total_steps=41000",
+    result = launch_run(tmp_path, f"algo={name}", "env=nav2d_v1", "budget.total_steps=41000",
                     "budget.start_steps=1000", "budget.eval_every=1000", "budget.final_window=5000",
                     "budget.eval_episodes=1", "algo.hidden=[64,64]", "algo.batch_size=128", "threads=1",
                     timeout=7200)
