@@ -42,6 +42,22 @@ def train_columns(tmp_path: Path) -> set[str]:
     return set(train.read_text().splitlines()[0].split(","))
 
 
+def assert_states_equal(a, b) -> None:
+    """Two state dicts (nested dicts, lists, tensors, plain values) hold exactly the same values."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert_states_equal(a[key], b[key])
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert_states_equal(x, y)
+    elif torch.is_tensor(a):
+        assert torch.equal(a, b)
+    else:
+        assert a == b
+
+
 def compose_config(*overrides: str):
     """The config `python launch.py OVERRIDES...` would run."""
     with initialize_config_dir(str(CONF), version_base="1.3"):

@@ -14,7 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value, train_columns
+from helpers import (
+    SMOKE,
+    actor_action,
+    assert_states_equal,
+    compose_config,
+    launch_run,
+    member_forward,
+    q_value,
+    train_columns,
+)
 from omegaconf import OmegaConf
 
 import rdr.algos.base
@@ -80,21 +89,6 @@ def drive(agent, env, buffer: ReplayBuffer, steps: int, start_steps: int = 0) ->
         else:
             obs = next_obs
     return actions
-
-
-def assert_states_equal(a, b) -> None:
-    if isinstance(a, dict):
-        assert a.keys() == b.keys()
-        for key in a:
-            assert_states_equal(a[key], b[key])
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b)
-        for x, y in zip(a, b):
-            assert_states_equal(x, y)
-    elif torch.is_tensor(a):
-        assert torch.equal(a, b)
-    else:
-        assert a == b
 
 
 def ccep(n: int = 5, beta: float = 0.0, **cfg) -> CCEP:

@@ -12,9 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value, train_columns
+from helpers import (
+    SMOKE,
+    actor_action,
+    assert_states_equal,
+    compose_config,
+    launch_run,
+    member_forward,
+    q_value,
+    train_columns,
+)
 from omegaconf import OmegaConf
-from test_algos_ensemble import assert_states_equal, drive, explode, jitter, roundtrip
+from test_algos_ensemble import drive, explode, jitter, roundtrip
 
 import rdr.algos.evolutionary as evolutionary
 from rdr.algos import EnvSpec, agent_class

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import TINY, compose_config
+from helpers import TINY, assert_states_equal, compose_config
 
 import rdr.train as train
 from analysis import trajectories as plots
@@ -122,7 +122,7 @@ def test_recording_leaves_the_global_rngs_and_the_agent_unchanged(loaded):
     after = (random.getstate(), np.random.get_state(), torch.get_rng_state())
     assert before[0] == after[0] and torch.equal(before[2], after[2])
     assert all(np.array_equal(x, y) for x, y in zip(before[1], after[1]))
-    _assert_same(state, agent.state_dict())
+    assert_states_equal(state, agent.state_dict())
 
 
 def test_recording_at_every_evaluation_leaves_training_unchanged(run_dir, tmp_path, monkeypatch):
@@ -260,18 +260,3 @@ def _copy(state):
     if isinstance(state, (list, tuple)):
         return type(state)(_copy(v) for v in state)
     return state.clone() if torch.is_tensor(state) else state
-
-
-def _assert_same(a, b):
-    if isinstance(a, dict):
-        assert a.keys() == b.keys()
-        for k in a:
-            _assert_same(a[k], b[k])
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b)
-        for x, y in zip(a, b):
-            _assert_same(x, y)
-    elif torch.is_tensor(a):
-        assert torch.equal(a, b)
-    else:
-        assert a == b
