@@ -663,4 +663,4 @@ def test_learns_2dnav_v1(tmp_path, overrides):
     cfg = composed(*overrides, "env=nav2d_v1", f"run_root={tmp_path}", "progress=false", *LEARNING)
     final = rdr.train.run(cfg, tmp_path / "run")
     print(f"{overrides}: final return {final:.1f}")
-    assert final > -500  # a random policy scores about -2000 over its 1000 steps
+    assert final > -500  # an untrained actor scores about -2000 over its 1000 steps (uniform random: -1246)

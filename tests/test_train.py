@@ -28,7 +28,7 @@ def digest(directory: Path) -> dict[str, str]:
 
 
 @pytest.mark.slow
-def test_compiled_runs_are_deterministic_and_learn_the_same_task(tiny, tmp_path):
+def test_compiled_runs_are_deterministic_and_have_their_own_identity(tiny, tmp_path):
     """compile=true with inductor (about a minute to compile): same seed, same numbers; its own identity."""
     cfg = tiny("compile=true")
     train.run(cfg, tmp_path / "a")
