@@ -1,0 +1,12 @@
+- device=cpu
+- budget=smoke
+- algo.hidden=[8]
+- algo.batch_size=8
+- threads=1
+- trajectory_starts=0
+- progress=false
+- run_root=/tmp/legacy
+- sweep=legacy
+- algo=cal
+- budget.total_steps=200
+- budget.final_window=100

@@ -1,0 +1,11 @@
+- device=cpu
+- budget=smoke
+- algo.hidden=[8]
+- algo.batch_size=8
+- threads=1
+- trajectory_starts=0
+- progress=false
+- run_root=/tmp/legacy
+- sweep=legacy
+- algo=darc
+- algo.nu=0.2

@@ -1,0 +1,12 @@
+- device=cpu
+- budget=smoke
+- algo.hidden=[8]
+- algo.batch_size=8
+- threads=1
+- trajectory_starts=0
+- progress=false
+- run_root=/tmp/legacy
+- sweep=legacy
+- algo=sac
+- beta=0
+- env=nav2d_v2
