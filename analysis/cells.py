@@ -1,10 +1,10 @@
 """Which runs are the same experiment: cells keyed on every stored config value that differs.
 
-A run's identity is result.json's ``identity`` (the resolved config without runtime keys, see
-rdr/train.py identity_of), flattened to dotted keys (``algo.nu``, ``budget.total_steps``). Two runs are
-the same cell when their identities agree apart from the keys in NOT_CELL_KEYS and RETIRED_KEYS, with
-an absent key read as ABSENT_MEANS says. A key absent from some runs and not listed there is a difference
-(shown as ``<absent>``): a new key is never assumed to have the value older runs happened to use.
+A run's identity is result.json's ``identity`` (rdr/identity.py, which owns the rule), flattened to dotted
+keys (``algo.nu``, ``budget.total_steps``) by rdr.identity.flatten. Two runs are the same cell when their
+identities agree apart from the keys in NOT_CELL_KEYS and the runtime-only keys, with an absent key read as
+rdr.identity.ADDED_LATER says. A key absent from some runs and not listed there is a difference (shown as
+``<absent>``): a new key is never assumed to have the value older runs happened to use.
 """
 
 from __future__ import annotations
@@ -15,20 +15,13 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from rdr.config import RUNTIME_KEYS
+from rdr.identity import absent_means, flatten, is_runtime_key
 
 NOT_CELL_KEYS = ("seed", "sweep")
 """seed: the replicate a cell averages over; sweep: names the directory, not what the run computes."""
 
-RETIRED_KEYS = tuple(RUNTIME_KEYS)
-"""Training's runtime-only keys (rdr/config.py): absent from new identities, but older runs may still
-store some that were made runtime-only later (budget.checkpoint_every, budget.log_every): ignored
-wherever present, as training itself does when it compares a stored identity."""
-
-ABSENT_MEANS: dict[str, Any] = {"compile": False, "device_type": "cpu"}
-"""What a key's absence means, for keys that rdr/train.py identity_of leaves out at their default
-(compile=False; device_type="cpu", which every run recorded before the key existed ran on). Add a line
-when training adds such a key."""
+ABSENT_MEANS: dict[str, Any] = absent_means()
+"""What a key's absence means (rdr.identity.ADDED_LATER): compile=False, device_type="cpu"."""
 
 ALIASES = {"algo": "algo.name", "env": "env.name"}
 """Short names accepted by --by (result.json's own top-level names)."""
@@ -53,16 +46,10 @@ class HasIdentity(Protocol):
     status: str
 
 
-def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested dicts to dotted keys; lists to tuples, so every value is hashable."""
-    flat: dict[str, Any] = {}
-    for key, value in config.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping) and value:
-            flat |= flatten(value, prefix=f"{name}.")
-        else:
-            flat[name] = _hashable(value)
-    return flat
+def flat_identity(identity: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored identity with dotted keys (rdr.identity.flatten); lists become tuples and mappings (an empty
+    env.kwargs, or one inside a list) JSON text, so every value is hashable."""
+    return {key: _hashable(value) for key, value in flatten(identity).items()}
 
 
 def _hashable(value: Any) -> Any:
@@ -74,8 +61,9 @@ def _hashable(value: Any) -> Any:
 
 
 def cell_identity(identity: Mapping[str, Any]) -> dict[str, Any]:
-    """The flattened identity that decides the cell: NOT_CELL_KEYS and RETIRED_KEYS removed, ABSENT_MEANS filled."""
-    cell = {k: v for k, v in identity.items() if k not in NOT_CELL_KEYS and k not in RETIRED_KEYS}
+    """The flattened identity that decides the cell: NOT_CELL_KEYS and runtime-only keys (which older runs may
+    store) removed, ABSENT_MEANS filled."""
+    cell = {k: v for k, v in identity.items() if k not in NOT_CELL_KEYS and not is_runtime_key(k)}
     return {**ABSENT_MEANS, **cell}
 
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.cells import cell_of, check_uniform, flatten
+from analysis.cells import cell_of, check_uniform, flat_identity
 from analysis.grids import CellKey, describe_cell
 
 STATUSES = ("completed", "running", "interrupted", "failed", "diverged", "pruned")  # pruned: stopped by rdr.tune
@@ -157,7 +157,7 @@ def _load_run(path: Path, stale_after_s: float, now: float, flagged: list[str]) 
         budget=budget,
         final_return=final_return,
         error=result.get("error"),
-        identity=flatten(result["identity"]),
+        identity=flat_identity(result["identity"]),
         evals=evals,
     )
 

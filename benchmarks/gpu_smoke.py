@@ -143,7 +143,7 @@ def section_repeat(make, root: Path) -> dict:
 
 
 def section_cross_device(make_on, device: torch.device, root: Path) -> dict:
-    from rdr.records import RunDirectoryConflict
+    from rdr.identity import RunDirectoryConflict
     from rdr.runs import load_agent, make_run_env
 
     out: dict = {}

@@ -33,12 +33,11 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        # Keys already in the run path, or that do not change what a run computes (rdr/config.py
-        # RUNTIME_KEYS). Any other override (algo.nu=0.2, budget.total_steps=3000) becomes a path segment,
-        # so sweeping it gives each value its own run directory.
-        exclude_keys: [algo, env, beta, n_actors, seed, budget, sweep, run_root, device, jobs_per_gpu, threads,
-                       progress, keep_checkpoint, trajectory_starts, trajectory_every, budget.checkpoint_every,
-                       budget.log_every, retry, experiment, launcher, logger]
+        # The overrides that add no run-path segment: those the path spells already, config-group choices, and
+        # the keys that do not change what a run computes (rdr/identity.py, unsegmented_keys). Any other
+        # override (algo.nu=0.2, budget.total_steps=3000) becomes a path segment, so sweeping it gives each
+        # value its own run directory.
+        exclude_keys: ${rdr_unsegmented_keys:}
   help:  # --help; the groups and their descriptions come from the yaml files (rdr/confhelp.py)
     app_name: rdr-train
     template: |-

@@ -32,15 +32,8 @@ import torch
 from hydra.errors import CompactHydraException
 
 from rdr.buffer import ReplayBuffer
-from rdr.config import without_runtime_keys
-from rdr.records import (
-    RunDirectory,
-    RunDirectoryConflict,
-    RunRecordUnreadable,
-    atomic_write_bytes,
-    fsync_directory,
-    identity_conflict,
-)
+from rdr.identity import RunDirectoryConflict, comparable, conflict, identity_sha256
+from rdr.records import RunDirectory, RunRecordUnreadable, atomic_write_bytes, fsync_directory
 
 MAGIC = b"RDR-CHECKPOINT 2 sha256="
 FORMAT = 2
@@ -123,10 +116,6 @@ class Verified:
     @property
     def step(self) -> int:
         return int(self.header["step"])
-
-
-def identity_sha256(identity: dict) -> str:
-    return hashlib.sha256(json.dumps(identity, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def file_sha256(path: Path) -> str:
@@ -215,9 +204,9 @@ def verify(path: Path, replay_dir: Path, identity: dict, load_state: bool = True
     header, payload = read(path)
     if header.get("format") != FORMAT:
         raise Damaged(f"expected checkpoint format {FORMAT}, found {header.get('format')!r}")
-    stored = without_runtime_keys(header["identity"])  # keys made runtime-only since it was written
+    stored = comparable(header["identity"])  # keys made runtime-only since it was written
     if header["identity_sha256"] != identity_sha256(identity) and stored != identity:
-        raise identity_conflict(f"{path} is a checkpoint of", stored, identity,
+        raise conflict(f"{path} is a checkpoint of", stored, identity,
                                 "Move it away (the run then resumes from its other checkpoint, or starts at step 0) "
                                 "or back into the run directory it came from.")
     check_replay(replay_dir, header["replay"], hashed)

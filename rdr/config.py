@@ -7,7 +7,6 @@ puts them in Hydra's ConfigStore and registers the resolvers the run-directory t
 
 from __future__ import annotations
 
-import copy
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -110,30 +109,6 @@ class Config:
     trajectory_every: int | None = None  # also record at every evaluation that is a multiple; null = final only
     retry: str | None = None  # diverged: resume diverged runs; restart: unfinished runs from step 0 (reliability.md)
     logger: LoggerConfig = field(default_factory=LoggerConfig)  # tracking backends besides the CSV files
-
-
-# Keys (dotted paths) that change how a run executes but not what it computes; two configs that differ only
-# here are the same experiment, so a rerun with another device, thread count or checkpoint cadence resumes
-# instead of being refused. Exact resume makes the checkpoint cadence invisible in the results; the log
-# cadence changes only which rows train.csv holds (docs/fidelity.md). conf/config.yaml's
-# override_dirname.exclude_keys lists them all, so none adds a run-path segment (a test checks).
-RUNTIME_KEYS = ("device", "threads", "progress", "run_root", "keep_checkpoint", "trajectory_starts",
-                "trajectory_every", "budget.checkpoint_every", "budget.log_every", "jobs_per_gpu", "retry",
-                "logger")
-
-
-def without_runtime_keys(tree: dict) -> dict:
-    """A copy of a nested config container without the RUNTIME_KEYS (a run's identity). Also applied to the
-    identity an older run stored, which may still hold keys made runtime-only since."""
-    tree = copy.deepcopy(tree)
-    for key in RUNTIME_KEYS:
-        *parents, leaf = key.split(".")
-        node = tree
-        for parent in parents:
-            node = node.get(parent) if isinstance(node, dict) else None
-        if isinstance(node, dict):
-            node.pop(leaf, None)
-    return tree
 
 
 def actor_count(n_actors: int | None, default_actors: int) -> int:

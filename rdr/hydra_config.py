@@ -14,6 +14,7 @@ from rdr.algos import REGISTRY
 from rdr.confhelp import config_groups_help
 from rdr.config import BudgetConfig, Config, EnvConfig, cpu_count, default_threads, run_path
 from rdr.devices import local_jobs
+from rdr.identity import unsegmented_keys
 
 
 def register() -> None:
@@ -25,6 +26,7 @@ def register() -> None:
     cs.store(group="env", name="env_schema", node=EnvConfig)
     cs.store(group="budget", name="budget_schema", node=BudgetConfig)
     OmegaConf.register_new_resolver("rdr_run_path", run_path, replace=True)
+    OmegaConf.register_new_resolver("rdr_unsegmented_keys", unsegmented_keys, replace=True)
     OmegaConf.register_new_resolver("rdr_cpu_count", cpu_count, replace=True)
     OmegaConf.register_new_resolver("rdr_default_threads", default_threads, replace=True)
     OmegaConf.register_new_resolver("rdr_config_groups", config_groups_help, replace=True)

@@ -21,10 +21,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from rdr import checkpoint
 from rdr.config import actor_count, cpu_count
+from rdr.identity import RunDirectoryConflict, identity_of
 from rdr.rates import SOURCE as REFERENCE_SOURCE
 from rdr.rates import Rate, reference_rate
-from rdr.records import RESULT, RunDirectory, RunDirectoryConflict
-from rdr.train import identity_of, skip_reason
+from rdr.records import RESULT, RunDirectory
+from rdr.train import skip_reason
 from rdr.validation import task_config
 
 NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY = (
@@ -88,7 +89,8 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
     try:
         stored = directory.check_identity(identity)
     except RunDirectoryConflict as err:
-        return CONFLICT, 0, str(err).splitlines()[1].strip()
+        lines = str(err).splitlines()  # the first differing key, or the one line of a device-type conflict
+        return CONFLICT, 0, lines[min(1, len(lines) - 1)].strip()
     if is_busy(directory.path):
         return BUSY, 0, "another process trains in it; this job would be refused"
     if skip_reason(stored, retry):

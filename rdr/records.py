@@ -33,7 +33,7 @@ from typing import Any
 
 from hydra.errors import CompactHydraException
 
-from rdr.config import without_runtime_keys
+from rdr.identity import check_same_experiment
 
 RESULT = "result.json"
 EVAL = "eval.csv"
@@ -44,10 +44,6 @@ AGENT = "agent.pt"
 REPLAY = "replay"
 HYDRA_DIR = ".hydra"
 HYDRA_PENDING = ".hydra_pending"
-
-
-class RunDirectoryConflict(RuntimeError, CompactHydraException):
-    """The directory already holds a run of another configuration."""
 
 
 class RunDirectoryBusy(RuntimeError, CompactHydraException):
@@ -93,26 +89,6 @@ def _json_default(value: Any) -> Any:
     if hasattr(value, "item"):  # numpy / torch scalars
         return value.item()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
-def identity_conflict(what: str, stored: dict, requested: dict, remedy: str) -> RunDirectoryConflict:
-    """The refusal of a file that belongs to another experiment, naming every key that differs."""
-    diff = config_difference(stored, requested)
-    return RunDirectoryConflict(f"{what} another configuration; nothing was changed.\n  " + "\n  ".join(diff[:20])
-                                + f"\n{remedy}")
-
-
-def config_difference(stored: dict, requested: dict, prefix: str = "") -> list[str]:
-    """Human-readable lines naming every key whose value differs between two nested configs."""
-    lines = []
-    for key in sorted(set(stored) | set(requested)):
-        name = f"{prefix}{key}"
-        a, b = stored.get(key, "<absent>"), requested.get(key, "<absent>")
-        if isinstance(a, dict) and isinstance(b, dict):
-            lines += config_difference(a, b, prefix=f"{name}.")
-        elif a != b:
-            lines.append(f"{name}: stored {a!r}, requested {b!r}")
-    return lines
 
 
 class CsvLog:
@@ -252,14 +228,11 @@ class RunDirectory:
         return stored
 
     def check_identity(self, identity: dict) -> dict | None:
-        """The stored result, after checking that it belongs to the same experiment as `identity` (keys an
-        older run stored that are runtime-only now are left out of the comparison)."""
+        """The stored result, after checking that it belongs to the same experiment as `identity`
+        (rdr.identity.check_same_experiment); None if the directory holds no run yet."""
         stored = self.read_result()
-        recorded = None if stored is None else without_runtime_keys(stored["identity"])
-        if recorded is not None and recorded != identity:
-            raise identity_conflict(f"{self.path} already holds a run of", recorded, identity,
-                                    "Give this experiment its own directory (e.g. sweep=NAME) or move the old run "
-                                    "away.")
+        if stored is not None:
+            check_same_experiment(str(self.path), stored["identity"], identity)
         return stored
 
     def adopt_hydra_files(self) -> None:

@@ -34,6 +34,7 @@ from typing import Any, Protocol
 from omegaconf import OmegaConf
 
 from rdr.config import Config, MlflowConfig, TensorBoardConfig, WandbConfig
+from rdr.identity import flatten
 
 log = logging.getLogger(__name__)
 
@@ -122,15 +123,10 @@ def tracked_run(cfg: Config, run_dir: Path, resume_step: int) -> TrackedRun:
     return TrackedRun(run_dir, name, group, cfg.sweep, Path(cfg.run_root), resume_step, config)
 
 
-def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, str]:
-    """{"algo": {"hidden": [8]}} -> {"algo.hidden": "[8]"}: MLflow params are flat strings."""
-    flat = {}
-    for key, value in config.items():
-        if isinstance(value, dict):
-            flat.update(flatten(value, f"{prefix}{key}."))
-        else:
-            flat[f"{prefix}{key}"] = str(value)
-    return flat
+def mlflow_params(config: dict[str, Any]) -> dict[str, str]:
+    """{"algo": {"hidden": [8]}} -> {"algo.hidden": "[8]"}: MLflow params are flat strings. An empty mapping
+    (env.kwargs: {}) gives no param, as no key lies below it."""
+    return {key: str(value) for key, value in flatten(config).items() if value != {}}
 
 
 # ----- the backends -----------------------------------------------------------------------------------
@@ -252,7 +248,7 @@ class Mlflow:
                 created = self.client.create_run(experiment_id, run_name=run.name,
                                                  tags={MLFLOW_RUN_TAG: str(run.path.absolute())})
                 self.run_id = created.info.run_id
-                params = [Param(k, v) for k, v in flatten(run.config).items()]
+                params = [Param(k, v) for k, v in mlflow_params(run.config).items()]
                 for start in range(0, len(params), MLFLOW_PARAMS_PER_CALL):
                     self.client.log_batch(self.run_id, params=params[start:start + MLFLOW_PARAMS_PER_CALL])
             # Rows an earlier attempt logged past the checkpoint are recomputed identically on resume: skip them.

@@ -31,10 +31,11 @@ from tqdm import tqdm
 from rdr import checkpoint, devices, tracking
 from rdr.algos import Agent, EnvSpec, agent_class
 from rdr.buffer import ReplayBuffer
-from rdr.config import Config, run_path, without_runtime_keys
+from rdr.config import Config, run_path
 from rdr.envs import make_env
 from rdr.envs.state import env_state, restore_env_state
-from rdr.records import RunDirectory, RunDirectoryConflict, provenance
+from rdr.identity import identity_of
+from rdr.records import RunDirectory, provenance
 from rdr.trajectories import record_trajectories, save_trajectories, supported, trajectory_file
 from rdr.validation import ConfigError, validate
 
@@ -327,31 +328,6 @@ def to_config(cfg: DictConfig | Config) -> Config:
     return cfg if isinstance(cfg, Config) else OmegaConf.to_object(cfg)
 
 
-def identity_of(cfg: Config, n_actors: int, device_type: str = "cpu") -> dict:
-    """What makes two runs the same experiment: the resolved config without runtime-only keys, and the
-    device type (CPU and CUDA draw different random streams; which GPU index does not matter)."""
-    resolved = without_runtime_keys(OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True))
-    if not resolved.get("compile"):  # added later: runs recorded before it existed keep their identity
-        resolved.pop("compile", None)
-    resolved["n_actors"] = n_actors
-    if device_type != "cpu":  # absent means cpu: every run recorded before this key existed ran on the CPU
-        resolved["device_type"] = device_type
-    return resolved
-
-
-def check_device_type(directory: RunDirectory, stored: dict | None, device: torch.device) -> None:
-    """Refuse to resume (or skip) a CPU run on CUDA or the other way round, with the way out."""
-    if stored is None or not isinstance(stored.get("identity"), dict):
-        return
-    before = stored["identity"].get("device_type", "cpu")
-    if before != device.type:
-        raise RunDirectoryConflict(
-            f"{directory.path} holds a run trained on {before}; this launch would continue it on {device.type}. "
-            f"CPU and CUDA draw different random streams, so resuming it there, or counting it as done, would "
-            f"mix two experiments; nothing was changed. Rerun with device={before}, or give the {device.type} "
-            f"runs their own directory (sweep=NAME).")
-
-
 def default_run_dir(cfg: Config) -> Path:
     """Where Hydra would put this run (used when `run` is called without Hydra, e.g. from tests)."""
     tail = run_path(cfg.algo.name, cfg.env.name, cfg.beta, cfg.n_actors, cfg.algo.default_actors, cfg.seed)
@@ -380,7 +356,6 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
     identity = identity_of(config, n_actors, device.type)
     try:
         with directory.lock():
-            check_device_type(directory, directory.read_result(), device)
             stored = directory.check_identity(identity)
             skipped = skip_reason(stored, config.retry)
             if skipped:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import functools
 import json
 import math
-from collections.abc import Iterator
 from typing import Any
 
 import torch
@@ -18,6 +17,7 @@ from rdr import tracking
 from rdr.algos import REGISTRY, agent_class
 from rdr.config import BudgetConfig, Config, actor_count
 from rdr.envs import make_env, validate_env
+from rdr.identity import flatten
 
 MAX_SEED = 2**32 - 1  # np.random.seed, which the loop calls with `seed`, takes [0, 2^32 - 1]
 
@@ -55,18 +55,6 @@ def _env_builds(env_id: str, task_mode: str | None, kwargs_json: str) -> None:
     make_env(env_id, 0, None, task_mode, **json.loads(kwargs_json)).close()
 
 
-def leaves(node: Any, key: str = "") -> Iterator[tuple[str, Any]]:
-    """Every scalar of a nested config container with its dotted key; list items as key[i]."""
-    if isinstance(node, dict):
-        for name, value in node.items():
-            yield from leaves(value, f"{key}.{name}" if key else str(name))
-    elif isinstance(node, list):
-        for i, value in enumerate(node):
-            yield from leaves(value, f"{key}[{i}]")
-    else:
-        yield key, node
-
-
 def is_seed_key(key: str) -> bool:
     name = key.rsplit(".", 1)[-1]
     return name == "seed" or name.endswith("_seed")
@@ -76,7 +64,8 @@ def check_numbers(cfg: Config) -> None:
     """Every float of the whole config is finite (inf and nan pass every comparison check below, or
     fail it with a misleading message), and every seed (`seed`, `env.kwargs.task_seed`, any `*_seed`)
     lies in numpy's seed range."""
-    for key, value in leaves(OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)):
+    tree = OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)
+    for key, value in flatten(tree, index_lists=True).items():
         if isinstance(value, float):
             _require(math.isfinite(value), f"{key}={value}: must be a finite number")
         if is_seed_key(key) and value is not None:

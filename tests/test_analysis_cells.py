@@ -3,7 +3,7 @@
 import pytest
 from test_analysis_helpers import write_run
 
-from analysis.cells import MixedCellError, UnknownKeyError, flatten, group_runs, varying_keys
+from analysis.cells import MixedCellError, UnknownKeyError, flat_identity, group_runs, varying_keys
 from analysis.cli import main
 from analysis.grids import TABLES
 from analysis.runs import load_runs
@@ -19,7 +19,7 @@ def _nu_sweep(root, finals=None):
 
 
 def test_flatten_makes_dotted_hashable_keys():
-    flat = flatten({"algo": {"name": "darc", "hidden": [32, 32]}, "env": {"kwargs": {}}, "beta": 0.0})
+    flat = flat_identity({"algo": {"name": "darc", "hidden": [32, 32]}, "env": {"kwargs": {}}, "beta": 0.0})
     assert flat == {"algo.name": "darc", "algo.hidden": (32, 32), "env.kwargs": "{}", "beta": 0.0}
 
 

@@ -21,7 +21,7 @@ from benchmarks import gpu_smoke
 from rdr import checkpoint
 from rdr.buffer import ReplayBuffer
 from rdr.config import Config
-from rdr.records import RunDirectoryConflict
+from rdr.identity import RunDirectoryConflict, identity_of
 from rdr.selective import memberships, minibatch_kmeans
 from rdr.validation import ConfigError, resolve_device
 
@@ -127,16 +127,16 @@ def test_an_old_checkpoint_without_the_runs_index_warns_and_goes_on(monkeypatch)
 def test_identity_holds_the_device_type_and_a_cpu_identity_is_as_before():
     cfg = compose_config(*TINY)
     config = train.to_config(cfg)
-    cpu = train.identity_of(config, 2)
+    cpu = identity_of(config, 2)
     assert "device_type" not in cpu and "device" not in cpu  # runs recorded before the key keep their identity
-    assert train.identity_of(config, 2, "cuda") == {**cpu, "device_type": "cuda"}
+    assert identity_of(config, 2, "cuda") == {**cpu, "device_type": "cuda"}
 
 
 @pytest.mark.parametrize(("stored_type", "requested"), [("cpu", "device=cuda"), ("cuda", "device=cpu")])
 def test_resuming_or_skipping_across_cpu_and_cuda_is_refused(monkeypatch, tmp_path, stored_type, requested):
     FakeCuda(monkeypatch, 1)
     config = train.to_config(compose_config(*TINY))
-    result = {"status": "completed", "final_return": 1.0, "identity": train.identity_of(config, 2, stored_type)}
+    result = {"status": "completed", "final_return": 1.0, "identity": identity_of(config, 2, stored_type)}
     (tmp_path / "result.json").write_text(json.dumps(result))
     want = "cuda" if stored_type == "cpu" else "cpu"
     with pytest.raises(RunDirectoryConflict, match=f"trained on {stored_type}; this launch would continue it on "
@@ -291,7 +291,7 @@ def test_jobs_per_gpu_is_validated_and_is_no_part_of_the_identity():
     with pytest.raises(ConfigError, match="jobs_per_gpu=0: must be >= 1"):
         train.run(compose_config(*TINY, "jobs_per_gpu=0"), "unused")
     config = train.to_config(compose_config(*TINY, "jobs_per_gpu=2"))
-    assert train.identity_of(config, 2) == train.identity_of(train.to_config(compose_config(*TINY)), 2)
+    assert identity_of(config, 2) == identity_of(train.to_config(compose_config(*TINY)), 2)
 
 
 # ----- 6. the staged replay buffer ----------------------------------------------------------------------------

@@ -29,7 +29,8 @@ from analysis.cli import main as analysis_main
 from rdr import checkpoint
 from rdr.buffer import ReplayBuffer
 from rdr.checkpoint import CheckpointRejected
-from rdr.records import CsvLog, RunDirectory, RunDirectoryConflict, RunRecordUnreadable
+from rdr.identity import RunDirectoryConflict, identity_of
+from rdr.records import CsvLog, RunDirectory, RunRecordUnreadable
 from rdr.validation import ConfigError
 
 TIMING = ["wall_time_s", "env_steps_per_s"]
@@ -42,7 +43,7 @@ def cfg(*overrides: str):
 
 def identity(*overrides: str) -> dict:
     config = train.to_config(cfg(*overrides))
-    return train.identity_of(config, config.n_actors or config.algo.default_actors)
+    return identity_of(config, config.n_actors or config.algo.default_actors)
 
 
 @pytest.fixture(scope="module")

@@ -14,8 +14,8 @@ from omegaconf import OmegaConf
 
 from benchmarks.random_policy import random_returns
 from rdr.algos import REGISTRY
-from rdr.config import RUNTIME_KEYS
 from rdr.envs import validate_env
+from rdr.identity import RUNTIME_KEYS, unsegmented_keys
 from rdr.validation import check_budget
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,7 +157,9 @@ def test_every_runtime_only_key_is_left_out_of_the_run_path():
 
     with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", return_hydra_config=True)
-    assert set(RUNTIME_KEYS) <= set(cfg.hydra.job.config.override_dirname.exclude_keys)
+    excluded = cfg.hydra.job.config.override_dirname.exclude_keys
+    assert excluded == unsegmented_keys()  # conf/config.yaml asks rdr.identity through its resolver
+    assert set(RUNTIME_KEYS) <= set(excluded)
 
 
 def test_sweeping_any_other_key_gives_each_value_its_own_directory(tmp_path):

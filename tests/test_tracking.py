@@ -13,6 +13,7 @@ from hydra.errors import MissingConfigException
 
 import rdr.train as train
 from rdr import tracking
+from rdr.identity import identity_of
 from rdr.validation import ConfigError, validate
 
 ALL = "logger=[csv,tensorboard,wandb,mlflow]"
@@ -238,4 +239,4 @@ def test_an_unknown_logger_is_refused_at_compose_time_naming_the_group():
 
 def test_the_logger_is_not_part_of_the_run_identity():  # nor a run-path segment: RUNTIME_KEYS (test_launch)
     plain, tracked = compose_config(*TINY), compose_config(*TINY, ALL)
-    assert train.identity_of(train.to_config(plain), 2) == train.identity_of(train.to_config(tracked), 2)
+    assert identity_of(train.to_config(plain), 2) == identity_of(train.to_config(tracked), 2)

@@ -12,7 +12,8 @@ import torch
 from helpers import compose_config
 
 import rdr.train as train
-from rdr.records import RunDirectory, RunDirectoryConflict
+from rdr.identity import RunDirectoryConflict
+from rdr.records import RunDirectory
 from rdr.validation import ConfigError, validate
 
 TIMING = ["wall_time_s", "env_steps_per_s"]

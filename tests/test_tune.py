@@ -49,6 +49,7 @@ def test_specs_parse_into_their_distributions():
     ("algo.hidden=cat:[64,64]", "two or more distinct"),
     ("seed=int:0:3", "cannot be searched"),
     ("budget=cat:smoke,demo", "cannot be searched"),
+    ("retry=cat:diverged,restart", "cannot be searched"),  # runtime-only: both values would share a directory
 ])
 def test_bad_specs_name_the_spec_and_what_is_allowed(spec, says):
     with pytest.raises(SpecError) as err:

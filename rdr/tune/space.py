@@ -15,12 +15,15 @@ from dataclasses import dataclass
 
 import optuna
 
+from rdr.identity import unsegmented_keys
+
 KINDS = ("log", "float", "int", "cat")
-# Keys a trial may not search: they name the study's runs (sweep), select the tasks and seeds the objective
-# averages over (env, seed), set the budget every trial is compared on (budget), or are left out of the run
-# directory (conf/config.yaml's exclude_keys), so two values would share one directory.
-RESERVED = ("sweep", "run_root", "env", "seed", "budget", "device", "threads", "progress", "keep_checkpoint",
-            "trajectory_starts", "trajectory_every", "experiment", "launcher")
+# Keys a trial may not search: the tasks and seeds the objective averages over (--envs, --seeds), and every
+# override that adds no run-path segment (rdr.identity.unsegmented_keys: the study's name, the budget every
+# trial is compared on, the runtime-only keys), as two of its values would share one directory; but the keys
+# the run path spells (algo, beta, n_actors), which give each value its own.
+RESERVED = tuple(dict.fromkeys(key.split(".")[0] for key in ("env", "seed", *unsegmented_keys())
+                               if key not in ("algo", "beta", "n_actors")))
 
 
 class SpecError(ValueError):
