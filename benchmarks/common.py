@@ -199,8 +199,9 @@ class ProjectLoop:
     def __init__(self, overrides: Sequence[str], total_steps: int, start_steps: int, root: Path,
                  lever: Callable[[object], None] | None = None) -> None:
         from rdr.config import actor_count
+        from rdr.lifecycle import seed_everything
         from rdr.records import RunDirectory
-        from rdr.train import Trainer, seed_everything
+        from rdr.train import Trainer
 
         cfg = compose(*overrides, "budget=smoke", f"budget.total_steps={total_steps}",
                       f"budget.start_steps={start_steps}", f"budget.eval_every={HUGE}",

@@ -84,6 +84,7 @@ def same_logs(a: Path, b: Path) -> dict:
 
 def train(cfg, directory: Path, stop_at: int | None = None) -> dict:
     """Run (or resume) into `directory`; with stop_at, stop right after the checkpoint at that step."""
+    import rdr.lifecycle
     import rdr.train
 
     original = rdr.train.Trainer.save_checkpoint
@@ -95,7 +96,7 @@ def train(cfg, directory: Path, stop_at: int | None = None) -> dict:
 
     rdr.train.Trainer.save_checkpoint = save_then_stop
     try:
-        rdr.train.run(cfg, directory)
+        rdr.lifecycle.run(cfg, directory)
     except _Stop:
         pass
     finally:
@@ -143,8 +144,9 @@ def section_repeat(make, root: Path) -> dict:
 
 
 def section_cross_device(make_on, device: torch.device, root: Path) -> dict:
+    from rdr.build import make_run_env
     from rdr.identity import RunDirectoryConflict
-    from rdr.runs import load_agent, make_run_env
+    from rdr.runs import load_agent
 
     out: dict = {}
     stopped = root / "stopped" / "darc"

@@ -139,7 +139,7 @@ def loop_costs() -> dict[str, dict]:
     matmul FLOPs, and the CPU time of the same matmuls replayed as plain kernel calls (the matmul floor)."""
     from benchmarks.common import compose
     from rdr.algos import EnvSpec, agent_class
-    from rdr.train import to_config
+    from rdr.lifecycle import to_config
 
     buf = random_buffer(OBS, ACT, 4096)
     spec = EnvSpec(OBS, ACT, np.ones(ACT, np.float32))
@@ -266,7 +266,7 @@ def make_agent(name: str, n: int, beta: float, lever: str | None):
     from benchmarks.common import compose
     from benchmarks.levers import LEVERS
     from rdr.algos import EnvSpec, agent_class
-    from rdr.train import to_config
+    from rdr.lifecycle import to_config
 
     cfg = to_config(compose(f"algo={name}", "env=halfcheetah"))
     torch.manual_seed(0)

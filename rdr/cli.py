@@ -23,7 +23,7 @@ from collections.abc import Sequence  # noqa: E402
 import hydra  # noqa: E402
 
 import rdr.hydra_config  # noqa: E402
-import rdr.train  # noqa: E402
+import rdr.lifecycle  # noqa: E402
 from rdr import hydra_compat  # noqa: E402
 
 PACKAGED_CONFIGS = "pkg://rdr_conf"  # conf/, installed as a package (pyproject.toml: package-dir)
@@ -33,7 +33,7 @@ rdr.hydra_config.register()
 
 def task(cfg) -> float:
     """One job: what Hydra calls for every run (module level, so the launchers can pickle it)."""
-    return rdr.train.run(cfg)
+    return rdr.lifecycle.run(cfg)
 
 
 def dry_run_without_multirun(argv: Sequence[str]) -> bool:

@@ -22,10 +22,10 @@ from omegaconf import DictConfig, OmegaConf
 from rdr import checkpoint
 from rdr.config import actor_count, cpu_count
 from rdr.identity import RunDirectoryConflict, identity_of
+from rdr.lifecycle import skip_reason
 from rdr.rates import SOURCE as REFERENCE_SOURCE
 from rdr.rates import Rate, reference_rate
 from rdr.records import RESULT, RunDirectory
-from rdr.train import skip_reason
 from rdr.validation import task_config
 
 NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY = (
@@ -84,7 +84,7 @@ def is_busy(path: Path) -> bool:
 
 
 def job_state(directory: RunDirectory, identity: dict, retry: str | None = None) -> tuple[str, int, str]:
-    """(state, the step a run would start from, a detail), as rdr.train.run would decide them (its
+    """(state, the step a run would start from, a detail), as rdr.lifecycle.run would decide them (its
     skip_reason for completed and diverged runs, and `retry`)."""
     try:
         stored = directory.check_identity(identity)

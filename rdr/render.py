@@ -23,8 +23,9 @@ import numpy as np
 from PIL import Image
 
 from rdr.algos import Agent
+from rdr.build import make_run_env
 from rdr.envs import agent_position
-from rdr.runs import load_agent, make_run_env
+from rdr.runs import load_agent
 from rdr.trajectories import task_geometry
 
 HEADLESS_BACKENDS = ("egl", "osmesa")

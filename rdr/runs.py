@@ -10,19 +10,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
-import gymnasium as gym
 import torch
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from rdr import checkpoint
 from rdr.algos import Agent, agent_class
+from rdr.build import env_spec, make_agent, make_run_env
 from rdr.config import Config, actor_count
-from rdr.envs import make_env
 from rdr.records import AGENT, CHECKPOINT, RESULT
-from rdr.train import env_spec
 
 
 def load_config(run_dir: str | Path) -> Config:
@@ -39,15 +36,6 @@ def load_config(run_dir: str | Path) -> Config:
         return OmegaConf.to_object(cfg)
     except OmegaConfBaseException as err:
         raise ValueError(f"{path}: the stored config does not fit this code's schema: {err}") from None
-
-
-def make_run_env(cfg: Config, seed: int, **extra: Any) -> gym.Env:
-    """The run's task, built as training builds it; `extra` adds constructor options (render_mode)."""
-    env_cfg = cfg.env
-    kwargs = {**env_cfg.kwargs, **extra}
-    if env_cfg.task_mode == "per_seed":
-        kwargs.setdefault("task_seed", cfg.seed)  # as rdr.train.Trainer: every env of a run gets its task
-    return make_env(env_cfg.id, seed, env_cfg.max_episode_steps, env_cfg.task_mode, **kwargs)
 
 
 def agent_file(run_dir: str | Path) -> Path:
@@ -70,7 +58,7 @@ def load_agent(run_dir: str | Path, device: str | torch.device = "cpu") -> tuple
     finally:
         env.close()
     n_actors = actor_count(cfg.n_actors, cfg.algo.default_actors)
-    agent = agent_class(cfg.algo.name)(spec, cfg.algo, n_actors, cfg.beta, device, cfg.seed)
+    agent = make_agent(cfg, spec, n_actors, device)
     path = agent_file(run_dir)
     if path.name == CHECKPOINT:
         agent.load_state_dict(checkpoint.read_agent(path, device))

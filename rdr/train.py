@@ -1,45 +1,33 @@
 """The one shared training loop: collect, store, update, evaluate, log, checkpoint.
 
 It knows no algorithm: it calls `agent.act`, `agent.update` after each env step past the random start
-steps, `agent.on_episode_end`, and `agent.eval_act` for evaluation. `run(cfg)` is the Hydra entry point:
-it validates the config, claims the run directory, and trains, resumes from a verified checkpoint, or
-skips a finished (or diverged) run.
+steps, `agent.on_episode_end`, and `agent.eval_act` for evaluation. It knows no run directory's history
+either: deciding whether to train, resume or skip, and recording how the run ended, is the lifecycle's
+(rdr/lifecycle.py), which builds a Trainer and calls `train`.
 """
 
 from __future__ import annotations
 
-import logging
 import math
-import random
-import signal
-import sys
-import threading
 import time
-import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
-from hydra.errors import CompactHydraException
-from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from rdr import checkpoint, devices, tracking
-from rdr.algos import Agent, EnvSpec, agent_class
+from rdr import checkpoint, devices
+from rdr.algos import Agent
 from rdr.buffer import ReplayBuffer
-from rdr.config import Config, run_path
-from rdr.envs import make_env
+from rdr.build import env_spec, make_agent, make_run_env
+from rdr.config import Config
 from rdr.envs.state import env_state, restore_env_state
 from rdr.identity import identity_of
-from rdr.records import RunDirectory, provenance
+from rdr.records import RunDirectory
 from rdr.trajectories import record_trajectories, save_trajectories, supported, trajectory_file
-from rdr.validation import ConfigError, validate
 
-log = logging.getLogger(__name__)
 devices.set_cublas_workspace()  # entry points other than rdr.cli (which sets it before torch loads)
 
 DIVERSITY_BATCH = 256
@@ -55,62 +43,6 @@ class Diverged(RuntimeError):
 
 class CheckpointError(RuntimeError):
     """The checkpoint could not be written."""
-
-
-class StopRun(Exception):
-    """Raised by a sink to end the run early (the tuner's pruner); the run is recorded with `status`
-    (e.g. "pruned"), not as failed."""
-
-    def __init__(self, status: str, reason: str) -> None:
-        super().__init__(reason)
-        self.status = status
-
-
-class Preempted(BaseException):
-    """A preemption signal arrived; a checkpoint was saved at `step`."""
-
-    def __init__(self, signum: int, step: int) -> None:
-        super().__init__(f"{signal.Signals(signum).name} at step {step}; checkpoint saved")
-        self.signum, self.step = signum, step
-
-
-class PreemptionGuard:
-    """Turns SIGTERM, SIGUSR1 and SIGUSR2 (SLURM's preemption and time-limit warnings; submitit uses USR2)
-    into a flag the loop checks after each step, so the checkpoint is taken between two steps."""
-
-    SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-        self.previous: dict[int, object] = {}
-
-    def __enter__(self) -> PreemptionGuard:
-        if threading.current_thread() is threading.main_thread():  # handlers can only be set there
-            for signum in self.SIGNALS:
-                self.previous[signum] = signal.signal(signum, self._note)
-        return self
-
-    def _note(self, signum: int, frame: object) -> None:
-        self.signal = signum
-
-    def __exit__(self, *exc: object) -> None:
-        for signum, handler in self.previous.items():
-            signal.signal(signum, handler)
-
-    def pass_on(self, signum: int) -> None:
-        """After the checkpoint: hand the signal to whoever handled it before (submitit requeues the job),
-        or end the process the way the signal would have."""
-        handler = self.previous.get(signum)
-        if callable(handler):
-            handler(signum, None)
-        raise SystemExit(128 + signum)
-
-
-def env_spec(env: gym.Env) -> EnvSpec:
-    space = env.action_space
-    if not isinstance(space, gym.spaces.Box) or not np.allclose(space.low, -space.high):
-        raise ConfigError(f"{env.spec.id}: the actors need a symmetric Box action space, got {space}")
-    return EnvSpec(env.observation_space.shape[0], space.shape[0], space.high.astype(np.float32))
 
 
 def evaluate(agent: Agent, env: gym.Env, episodes: int, seed: int) -> list[float]:
@@ -151,16 +83,10 @@ class Trainer:
                  sinks: Sequence[RowSink] = ()) -> None:
         self.cfg, self.budget, self.run_dir, self.device = cfg, cfg.budget, run_dir, device
         self.sinks = list(sinks)
-        env_cfg = cfg.env
-        kwargs = dict(env_cfg.kwargs)
-        if env_cfg.task_mode == "per_seed":
-            kwargs.setdefault("task_seed", cfg.seed)  # the evaluation env must get the training env's task
-        self.env_kwargs = kwargs
-        self.env = make_env(env_cfg.id, cfg.seed, env_cfg.max_episode_steps, env_cfg.task_mode, **kwargs)
-        self.eval_env = make_env(env_cfg.id, cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
-                                 **kwargs)
+        self.env = make_run_env(cfg, cfg.seed)
+        self.eval_env = make_run_env(cfg, cfg.seed + 100)
         spec = env_spec(self.env)
-        self.agent = agent_class(cfg.algo.name)(spec, cfg.algo, n_actors, cfg.beta, device, cfg.seed)
+        self.agent = make_agent(cfg, spec, n_actors, device)
         self.identity = identity_of(cfg, n_actors, device.type)
         if cfg.compile:
             self.agent.compile()
@@ -210,7 +136,8 @@ class Trainer:
                                   f"the previous checkpoint is intact") from err
 
     # ----- the loop ---------------------------------------------------------------------------------
-    def train(self, stop: PreemptionGuard | None = None) -> None:
+    def train(self, after_step: Callable[[Trainer], None] | None = None) -> None:
+        """Train to the budget; `after_step(self)` runs between two steps (the lifecycle's preemption check)."""
         b, p = self.budget, self.progress
         start_time, start_step = time.perf_counter(), p.step
         bar = tqdm(total=b.total_steps, initial=p.step, disable=not self.cfg.progress, unit="step",
@@ -245,9 +172,8 @@ class Trainer:
                 bar.update(p.step - bar.n)
             if p.step % b.checkpoint_every == 0 and p.step < b.total_steps:
                 self.save_checkpoint()
-            if stop is not None and stop.signal is not None:
-                self.save_checkpoint()
-                raise Preempted(stop.signal, p.step)
+            if after_step is not None:
+                after_step(self)
         bar.close()
         self.wall_time = time.perf_counter() - start_time
         self.steps_per_second = (p.step - start_step) / max(self.wall_time, 1e-9)
@@ -295,11 +221,8 @@ class Trainer:
         final = step + self.budget.eval_every > self.budget.total_steps  # the last evaluation of the run
         if not supported(self.cfg.env.id) or (not final and not (every and step % every == 0)):
             return
-        env_cfg = self.cfg.env
-
         def make_eval_env() -> gym.Env:
-            return make_env(env_cfg.id, self.cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
-                            **self.env_kwargs)
+            return make_run_env(self.cfg, self.cfg.seed + 100)
 
         data = record_trajectories(self.agent, make_eval_env, self.cfg.trajectory_starts, self.cfg.seed + 100,
                                    step=step)
@@ -315,148 +238,3 @@ class Trainer:
 
     def final_return(self) -> float:
         return final_return(self.eval_rows, self.budget.total_steps, self.budget.final_window)
-
-
-# ----- the entry point --------------------------------------------------------------------------------
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def to_config(cfg: DictConfig | Config) -> Config:
-    return cfg if isinstance(cfg, Config) else OmegaConf.to_object(cfg)
-
-
-def default_run_dir(cfg: Config) -> Path:
-    """Where Hydra would put this run (used when `run` is called without Hydra, e.g. from tests)."""
-    tail = run_path(cfg.algo.name, cfg.env.name, cfg.beta, cfg.n_actors, cfg.algo.default_actors, cfg.seed)
-    return Path(cfg.run_root) / cfg.sweep / tail
-
-
-def hydra_run_dir() -> Path | None:
-    from hydra.core.hydra_config import HydraConfig
-
-    return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else None
-
-
-def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequence[RowSink] = ()) -> float:
-    """Validate, then train (or resume from a verified checkpoint, or skip a completed or diverged run) in the
-    run directory; the final return (NaN for a skipped diverged run). `sinks` receive every logged row (see
-    RowSink). A refused launch changes nothing in the directory and leaves no .hydra_pending/ behind."""
-    config = to_config(cfg)
-    try:
-        n_actors, device = validate(config)
-    except ConfigError:
-        made_by_hydra = None if run_dir else hydra_run_dir()
-        if made_by_hydra is not None:  # Hydra made the directory before calling run: leave no trace of the refusal
-            RunDirectory(made_by_hydra).remove_if_refused()
-        raise
-    directory = RunDirectory(run_dir or hydra_run_dir() or default_run_dir(config))
-    identity = identity_of(config, n_actors, device.type)
-    try:
-        with directory.lock():
-            stored = directory.check_identity(identity)
-            skipped = skip_reason(stored, config.retry)
-            if skipped:
-                directory.discard_hydra_files()
-                print(f"skipped: {directory.path} {skipped}")
-                return stored["final_return"] if stored.get("status") == "completed" else math.nan
-            # verifies everything a resume reads, before anything is changed
-            found = None if config.retry == "restart" else checkpoint.find(directory, identity)
-            directory.adopt_hydra_files()
-            with devices.placed(device, config.jobs_per_gpu) as placed:
-                return _train_in(directory, config, n_actors, placed, identity, found, sinks)
-    except CompactHydraException:  # busy, another experiment's files, a checkpoint that fails verification
-        directory.discard_hydra_files()
-        raise
-
-
-def skip_reason(stored: dict | None, retry: str | None) -> str | None:
-    """Why a rerun leaves the run alone: it completed (never trained again), or it diverged and no retry
-    was asked for."""
-    if stored is None:
-        return None
-    if stored.get("status") == "completed":
-        return f"already completed (final return {stored['final_return']})"
-    if stored.get("status") == "diverged" and retry is None:
-        return (f"diverged ({stored.get('error')}); rerun with retry=diverged to resume it from its last good "
-                "checkpoint, or retry=restart to start it again from step 0")
-    return None
-
-
-def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict,
-              found: checkpoint.Verified | None, sinks: Sequence[RowSink] = ()) -> float:
-    if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)
-    seed_everything(cfg.seed)
-    record = {"status": "running", "algo": cfg.algo.name, "env": cfg.env.name, "beta": cfg.beta,
-              "n_actors": n_actors, "seed": cfg.seed, "sweep": cfg.sweep, "budget": cfg.budget.name,
-              "final_return": None, "steps": 0, "total_steps": cfg.budget.total_steps, "wall_time_s": None,
-              "env_steps_per_s": None, "error": None, "traceback": None, "device": str(device),
-              "torch_threads": torch.get_num_threads(), **provenance(), "started_at": _now(), "finished_at": None,
-              "identity": identity, "config": OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)}
-    if found is not None:
-        record["resumed_from"] = {"file": found.path.name, "step": found.step, "rejected": found.rejected}
-    directory.write_result(record)
-    trainer: Trainer | None = None
-    with PreemptionGuard() as guard:
-        try:
-            trainer = Trainer(cfg, n_actors, device, directory, sinks)
-            if found is not None:
-                trainer.restore(found.state, found.header["replay"])
-                checkpoint.set_aside_rejected(directory, found)
-                for csv_log in (directory.eval_log, directory.train_log):
-                    csv_log.trim_after(trainer.progress.step)
-                for line in found.rejected:
-                    print(f"warning: {line}", file=sys.stderr)
-                fallback = f" (the previous good checkpoint, {found.path.name}; logs trimmed to it)"
-                print(f"resuming {directory.path} from step {trainer.progress.step}"
-                      + (fallback if found.path != directory.checkpoint_path else ""))
-            else:
-                directory.remove_checkpoint()  # retry=restart, or files of a save that never committed
-                directory.eval_log.remove()
-                directory.train_log.remove()
-            with tracking.open_trackers(cfg, directory.path, trainer.progress.step) as trackers:
-                trainer.sinks.append(trackers)
-                trainer.train(stop=guard)
-                trackers.summary({"final_return": trainer.final_return()})
-        except Preempted as stop:
-            record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
-            _write_final_record(directory, record)
-            print(f"{stop}: rerun the same command to resume {directory.path}")
-            guard.pass_on(stop.signum)
-        except StopRun as stop:
-            record.update(status=stop.status, error=str(stop), steps=trainer.progress.step, finished_at=_now())
-            _write_final_record(directory, record)
-            if not cfg.keep_checkpoint:
-                directory.remove_checkpoint()  # a stopped run is not resumed; its replay buffer can be GBs
-            raise
-        except BaseException as err:  # KeyboardInterrupt included: the record must say the run did not finish
-            status = "diverged" if isinstance(err, Diverged) else "failed"
-            record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
-                          steps=trainer.progress.step if trainer else 0, finished_at=_now())
-            _write_final_record(directory, record)
-            raise
-    result = trainer.final_return()
-    checkpoint.save(directory.agent_path, trainer.agent.state_dict())
-    record.update(status="completed", final_return=result, steps=trainer.progress.step,
-                  wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
-    directory.write_result(record)
-    if not cfg.keep_checkpoint:
-        directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
-    print(f"final return {result:.3f}  ({cfg.algo.name} on {cfg.env.name}, beta={cfg.beta}, "
-          f"{n_actors} actor(s), seed {cfg.seed})\nrun directory: {directory.path}")
-    return result
-
-
-def _write_final_record(directory: RunDirectory, record: dict) -> None:
-    """Record how the run ended; if even that fails (disk full), say so without hiding the first error."""
-    try:
-        directory.write_result(record)
-    except OSError as err:
-        print(f"could not update {directory.result_path}: {err}", file=sys.stderr)
-
-
-def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")

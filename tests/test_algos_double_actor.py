@@ -22,7 +22,7 @@ from helpers import SMOKE, actor_action, compose_config, launch_run, member_forw
 from omegaconf import OmegaConf
 
 import rdr.algos.base
-import rdr.train
+import rdr.lifecycle
 from rdr.algos import agent_class
 from rdr.algos.base import EnvSpec
 from rdr.algos.cal import CALReference
@@ -679,6 +679,6 @@ LEARNING = ["budget.total_steps=6000", "budget.start_steps=1000", "budget.eval_e
                                        ["algo=cal"]], ids=lambda o: o[0])
 def test_learns_2dnav_v1(tmp_path, overrides):
     cfg = composed(*overrides, "env=nav2d_v1", f"run_root={tmp_path}", "progress=false", *LEARNING)
-    final = rdr.train.run(cfg, tmp_path / "run")
+    final = rdr.lifecycle.run(cfg, tmp_path / "run")
     print(f"{overrides}: final return {final:.1f}")
     assert final > -500  # an untrained actor scores about -2000 over its 1000 steps (uniform random: -1246)

@@ -16,7 +16,7 @@ from helpers import CONF, TINY, compose_config
 from hydra import compose, initialize_config_dir
 
 import rdr.devices as devices
-import rdr.train as train
+import rdr.lifecycle as lifecycle
 from benchmarks import gpu_smoke
 from rdr import checkpoint
 from rdr.buffer import ReplayBuffer
@@ -126,7 +126,7 @@ def test_an_old_checkpoint_without_the_runs_index_warns_and_goes_on(monkeypatch)
 # ----- 2. the device type in the run's identity ----------------------------------------------------------------
 def test_identity_holds_the_device_type_and_a_cpu_identity_is_as_before():
     cfg = compose_config(*TINY)
-    config = train.to_config(cfg)
+    config = lifecycle.to_config(cfg)
     cpu = identity_of(config, 2)
     assert "device_type" not in cpu and "device" not in cpu  # runs recorded before the key keep their identity
     assert identity_of(config, 2, "cuda") == {**cpu, "device_type": "cuda"}
@@ -135,15 +135,15 @@ def test_identity_holds_the_device_type_and_a_cpu_identity_is_as_before():
 @pytest.mark.parametrize(("stored_type", "requested"), [("cpu", "device=cuda"), ("cuda", "device=cpu")])
 def test_resuming_or_skipping_across_cpu_and_cuda_is_refused(monkeypatch, tmp_path, stored_type, requested):
     FakeCuda(monkeypatch, 1)
-    config = train.to_config(compose_config(*TINY))
+    config = lifecycle.to_config(compose_config(*TINY))
     result = {"status": "completed", "final_return": 1.0, "identity": identity_of(config, 2, stored_type)}
     (tmp_path / "result.json").write_text(json.dumps(result))
     want = "cuda" if stored_type == "cpu" else "cpu"
     with pytest.raises(RunDirectoryConflict, match=f"trained on {stored_type}; this launch would continue it on "
                                                    f"{want}.*device={stored_type}"):
-        train.run(compose_config(*TINY, requested), tmp_path)
+        lifecycle.run(compose_config(*TINY, requested), tmp_path)
     assert json.loads((tmp_path / "result.json").read_text()) == result
-    assert train.run(compose_config(*TINY, f"device={stored_type}"), tmp_path) == 1.0  # the same device: skipped
+    assert lifecycle.run(compose_config(*TINY, f"device={stored_type}"), tmp_path) == 1.0  # the same device: skipped
 
 
 def test_cuda_is_refused_where_torch_sees_none(monkeypatch):
@@ -289,9 +289,9 @@ def test_local_launcher_jobs_are_capped_per_gpu(monkeypatch):
 
 def test_jobs_per_gpu_is_validated_and_is_no_part_of_the_identity():
     with pytest.raises(ConfigError, match="jobs_per_gpu=0: must be >= 1"):
-        train.run(compose_config(*TINY, "jobs_per_gpu=0"), "unused")
-    config = train.to_config(compose_config(*TINY, "jobs_per_gpu=2"))
-    assert identity_of(config, 2) == identity_of(train.to_config(compose_config(*TINY)), 2)
+        lifecycle.run(compose_config(*TINY, "jobs_per_gpu=0"), "unused")
+    config = lifecycle.to_config(compose_config(*TINY, "jobs_per_gpu=2"))
+    assert identity_of(config, 2) == identity_of(lifecycle.to_config(compose_config(*TINY)), 2)
 
 
 # ----- 6. the staged replay buffer ----------------------------------------------------------------------------

@@ -24,7 +24,7 @@ import torch
 from helpers import ROOT, TINY, compose_config
 from hydra.errors import CompactHydraException
 
-import rdr.train as train
+import rdr.lifecycle as lifecycle
 from analysis.cli import main as analysis_main
 from rdr import checkpoint
 from rdr.buffer import ReplayBuffer
@@ -42,7 +42,7 @@ def cfg(*overrides: str):
 
 
 def identity(*overrides: str) -> dict:
-    config = train.to_config(cfg(*overrides))
+    config = lifecycle.to_config(cfg(*overrides))
     return identity_of(config, config.n_actors or config.algo.default_actors)
 
 
@@ -50,7 +50,7 @@ def identity(*overrides: str) -> dict:
 def whole(tmp_path_factory) -> Path:
     """The undamaged run, completed, with both checkpoints kept."""
     path = tmp_path_factory.mktemp("integrity") / "whole"
-    train.run(cfg("keep_checkpoint=true"), path)
+    lifecycle.run(cfg("keep_checkpoint=true"), path)
     return path
 
 
@@ -138,7 +138,7 @@ def test_the_fallback_run_finishes_with_the_undamaged_result_and_drops_torn_rows
         f.write("6")  # a row cut short by a crash mid-append
     with open(killed / "train.csv", "a") as f:
         f.write("250,1.0\r\n")  # a whole line with a wrong field count
-    train.run(cfg("keep_checkpoint=true"), killed)
+    lifecycle.run(cfg("keep_checkpoint=true"), killed)
     err = capsys.readouterr()
     assert "content hash mismatch" in err.err and "from step 100 (the previous good checkpoint" in err.out
     assert_same_result(whole, killed)
@@ -156,13 +156,13 @@ def test_no_good_checkpoint_is_refused_unchanged_and_retry_restart_starts_again(
     os.truncate(killed / "checkpoint.prev.pt", 3000)
     before = digest(killed)
     with pytest.raises(CheckpointRejected) as refused:
-        train.run(cfg(), killed)
+        lifecycle.run(cfg(), killed)
     message = str(refused.value)
     assert isinstance(refused.value, CompactHydraException)  # Hydra prints it as a message, no traceback
     assert f"{killed / 'checkpoint.pt'}: agent.actors." in message and "holds NaN or inf" in message
     assert f"{killed / 'checkpoint.prev.pt'}: content hash mismatch" in message and "retry=restart" in message
     assert digest(killed) == before  # not recorded as diverged, nothing trimmed
-    train.run(cfg("retry=restart"), killed)
+    lifecycle.run(cfg("retry=restart"), killed)
     assert_same_result(whole, killed)
 
 
@@ -176,7 +176,7 @@ def test_a_checkpoint_of_another_run_is_refused_with_the_differing_keys(killed, 
     before = digest(killed)
     with pytest.raises(RunDirectoryConflict, match=f"(?s)checkpoint.pt is a checkpoint of another configuration.*"
                                                    f"{difference}"):
-        train.run(cfg(*foreign), killed)
+        lifecycle.run(cfg(*foreign), killed)
     assert not (killed / ".hydra_pending").exists()
     assert digest(killed) == before
 
@@ -185,7 +185,7 @@ def test_an_unreadable_result_json_is_a_message_naming_it(killed):
     (killed / "result.json").write_text('{"status": "runn')
     before = digest(killed)
     with pytest.raises(RunRecordUnreadable, match=f"{killed / 'result.json'} cannot be read as a run record") as e:
-        train.run(cfg(), killed)
+        lifecycle.run(cfg(), killed)
     assert isinstance(e.value, CompactHydraException)
     assert digest(killed) == before
 
@@ -193,11 +193,11 @@ def test_an_unreadable_result_json_is_a_message_naming_it(killed):
 def test_a_diverged_run_is_skipped_unless_retried(whole, killed, capsys):
     set_record(killed, status="diverged", error="Diverged: critic_loss became nan at step 250")
     before = digest(killed)
-    assert np.isnan(train.run(cfg(), killed))
+    assert np.isnan(lifecycle.run(cfg(), killed))
     out = capsys.readouterr().out
     assert "diverged (Diverged: critic_loss became nan at step 250); rerun with retry=diverged" in out
     assert digest(killed) == before
-    train.run(cfg("retry=diverged"), killed)  # resumes from the last good checkpoint, step 200
+    lifecycle.run(cfg("retry=diverged"), killed)  # resumes from the last good checkpoint, step 200
     assert "resuming" in capsys.readouterr().out
     assert_same_result(whole, killed)
 
@@ -275,7 +275,7 @@ def test_a_crash_at_any_point_of_a_save_leaves_the_last_committed_checkpoint(tmp
 ])
 def test_path_forming_values_and_retry_are_checked_before_anything_is_created(tmp_path, override, message):
     with pytest.raises(ConfigError, match=message):
-        train.run(cfg(override, f"run_root={tmp_path}"))
+        lifecycle.run(cfg(override, f"run_root={tmp_path}"))
     assert not list(tmp_path.iterdir())
 
 

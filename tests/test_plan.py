@@ -16,6 +16,7 @@ import torch
 from helpers import CONF, ROOT, compose_config
 from hydra import compose, initialize_config_dir
 
+import rdr.lifecycle as lifecycle
 import rdr.train as train
 from rdr import checkpoint, plan, rates
 from rdr.records import RunDirectory
@@ -44,7 +45,7 @@ def sweep_dir(tmp_path_factory):
     """A sweep of seeds 0-3 as a rerun finds it: 0 completed, 1 crashed after its step-200 checkpoint,
     2 never started, 3 holding another configuration (seed 0's record)."""
     root = tmp_path_factory.mktemp("sweep")
-    train.run(compose_config(*job(root, 0)), run_dir(root, 0))
+    lifecycle.run(compose_config(*job(root, 0)), run_dir(root, 0))
     original = train.Trainer.log_eval
 
     def crash_at_300(self, *args):
@@ -55,7 +56,7 @@ def sweep_dir(tmp_path_factory):
     train.Trainer.log_eval = crash_at_300
     try:
         with pytest.raises(RuntimeError, match="injected crash"):
-            train.run(compose_config(*job(root, 1)), run_dir(root, 1))
+            lifecycle.run(compose_config(*job(root, 1)), run_dir(root, 1))
     finally:
         train.Trainer.log_eval = original
     run_dir(root, 3).mkdir(parents=True)

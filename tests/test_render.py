@@ -10,27 +10,29 @@ from helpers import TINY, compose_config
 from omegaconf import OmegaConf
 from PIL import Image
 
+import rdr.lifecycle as lifecycle
 import rdr.train as train
 from rdr import render
 from rdr.algos import agent_class
+from rdr.build import env_spec, make_run_env
 from rdr.checkpoint import read_agent
 from rdr.records import RunDirectory
-from rdr.runs import agent_file, load_agent, load_config, make_run_env
+from rdr.runs import agent_file, load_agent, load_config
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     """A tiny completed DARC run on 2DNav-v1 that keeps its last checkpoint (step 200) beside agent.pt."""
     path = tmp_path_factory.mktemp("run") / "darc"
-    train.run(compose_config(*TINY, "keep_checkpoint=true"), path)
+    lifecycle.run(compose_config(*TINY, "keep_checkpoint=true"), path)
     return path
 
 
 def fake_run(path, env, algo="darc"):
     """A run directory with an untrained agent, as training would leave it: result.json and agent.pt."""
-    cfg = train.to_config(compose_config(*TINY, f"env={env}", f"algo={algo}", "beta=0"))
+    cfg = lifecycle.to_config(compose_config(*TINY, f"env={env}", f"algo={algo}", "beta=0"))
     env_ = make_run_env(cfg, 0)
-    agent = agent_class(algo)(train.env_spec(env_), cfg.algo, cfg.algo.default_actors, 0.0, torch.device("cpu"), 0)
+    agent = agent_class(algo)(env_spec(env_), cfg.algo, cfg.algo.default_actors, 0.0, torch.device("cpu"), 0)
     path.mkdir(parents=True)
     (path / "result.json").write_text(json.dumps({"config": OmegaConf.to_container(OmegaConf.structured(cfg))}))
     torch.save(agent.state_dict(), path / "agent.pt")
@@ -49,7 +51,7 @@ def gif_frames(path):
 # ----- rdr/runs.py ---------------------------------------------------------------------------------------
 def test_load_config_rebuilds_the_typed_config(run_dir):
     cfg = load_config(run_dir)
-    expected = train.to_config(compose_config(*TINY, "keep_checkpoint=true"))
+    expected = lifecycle.to_config(compose_config(*TINY, "keep_checkpoint=true"))
     assert cfg == expected and type(cfg.algo).__name__ == "DARCConfig"
 
 
@@ -76,7 +78,7 @@ def test_load_agent_prefers_agent_pt_then_the_checkpoint(run_dir, tmp_path):
 
 def test_make_run_env_gives_the_trainers_task(tmp_path):
     """per_seed tasks: the env rebuilt from the config has the task the run trained and was evaluated on."""
-    cfg = train.to_config(compose_config(*TINY, "env.task_mode=per_seed", "seed=3"))
+    cfg = lifecycle.to_config(compose_config(*TINY, "env.task_mode=per_seed", "seed=3"))
     trainer = train.Trainer(cfg, 2, torch.device("cpu"), RunDirectory(tmp_path))
     rebuilt = make_run_env(cfg, cfg.seed + 100)
     np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.eval_env.unwrapped.goal)

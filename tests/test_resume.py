@@ -14,6 +14,7 @@ import pytest
 import torch
 
 import rdr.buffer
+import rdr.lifecycle as lifecycle
 import rdr.train as train
 from rdr import checkpoint
 from rdr.train import CheckpointError
@@ -96,8 +97,8 @@ def test_incremental_checkpoints_write_only_the_changed_replay_chunks(tiny, tmp_
     original = rdr.buffer.atomic_write_bytes
     monkeypatch.setattr(rdr.buffer, "atomic_write_bytes", lambda path, *a, **k: (written.append(path.name),
                                                                                  original(path, *a, **k)))
-    cfg = train.to_config(tiny("keep_checkpoint=true"))
-    train.run(cfg, tmp_path)
+    cfg = lifecycle.to_config(tiny("keep_checkpoint=true"))
+    lifecycle.run(cfg, tmp_path)
     # 300 steps, checkpoints at 100 and 200: chunks 0-1 (rows 0-99), then 1-3 (rows 64-199); never all again.
     assert written == ["chunk00000.v1.pt", "chunk00001.v1.pt", "chunk00001.v2.pt", "chunk00002.v2.pt",
                        "chunk00003.v2.pt"]
@@ -113,7 +114,7 @@ def test_incremental_checkpoints_write_only_the_changed_replay_chunks(tiny, tmp_
 @pytest.mark.parametrize("error", [OSError(28, "No space left on device"), OSError(30, "Read-only file system")])
 def test_a_failed_checkpoint_write_keeps_the_previous_checkpoint(tiny, tmp_path, monkeypatch, error):
     """A full disk, or a directory that became read-only (injected: root, as in CI, ignores permissions)."""
-    cfg = train.to_config(tiny("keep_checkpoint=true", "budget.checkpoint_every=100"))
+    cfg = lifecycle.to_config(tiny("keep_checkpoint=true", "budget.checkpoint_every=100"))
     calls = {"n": 0}
     original = train.checkpoint.write
 
@@ -125,12 +126,12 @@ def test_a_failed_checkpoint_write_keeps_the_previous_checkpoint(tiny, tmp_path,
 
     monkeypatch.setattr(train.checkpoint, "write", fail_on_second)
     with pytest.raises(CheckpointError, match=f"{error.strerror}; the previous checkpoint is intact"):
-        train.run(cfg, tmp_path)
+        lifecycle.run(cfg, tmp_path)
     record = json.loads((tmp_path / "result.json").read_text())
     assert record["status"] == "failed" and error.strerror in record["error"]
     assert checkpoint.read(tmp_path / "checkpoint.pt")[0]["step"] == 100
     monkeypatch.setattr(train.checkpoint, "write", original)
-    train.run(cfg, tmp_path)  # the rerun resumes from step 100 and completes
+    lifecycle.run(cfg, tmp_path)  # the rerun resumes from step 100 and completes
     assert json.loads((tmp_path / "result.json").read_text())["status"] == "completed"
 
 
@@ -144,7 +145,7 @@ def test_non_finite_loss_stops_the_run_as_diverged(tiny, tmp_path, monkeypatch):
 
     monkeypatch.setattr(train.Trainer, "log_train", poison)
     with pytest.raises(train.Diverged, match="critic_loss became nan at step 160"):
-        train.run(train.to_config(tiny("budget.checkpoint_every=100")), tmp_path)
+        lifecycle.run(lifecycle.to_config(tiny("budget.checkpoint_every=100")), tmp_path)
     record = json.loads((tmp_path / "result.json").read_text())
     assert record["status"] == "diverged" and "critic_loss" in record["error"]
     assert checkpoint.read(tmp_path / "checkpoint.pt")[0]["step"] == 100

@@ -11,6 +11,7 @@ import pytest
 from helpers import TINY, compose_config
 from hydra.errors import MissingConfigException
 
+import rdr.lifecycle as lifecycle
 import rdr.train as train
 from rdr import tracking
 from rdr.identity import identity_of
@@ -28,8 +29,8 @@ class Crash(RuntimeError):
 def resumed(tmp_path_factory) -> Path:
     """The run directory of a run that crashed at step 260 and was resumed from its checkpoint at 200."""
     root = tmp_path_factory.mktemp("tracked")
-    cfg = train.to_config(compose_config(*TINY, ALL, f"run_root={root}", "sweep=trk"))
-    run_dir = train.default_run_dir(cfg)
+    cfg = lifecycle.to_config(compose_config(*TINY, ALL, f"run_root={root}", "sweep=trk"))
+    run_dir = lifecycle.default_run_dir(cfg)
     original = train.Trainer.log_train
 
     def crash_at(self, logs):
@@ -43,9 +44,9 @@ def resumed(tmp_path_factory) -> Path:
         mp.setenv("WANDB_DATA_DIR", str(root / "wandb-data"))
         mp.setattr(train.Trainer, "log_train", crash_at)
         with pytest.raises(Crash):
-            train.run(cfg, run_dir)
+            lifecycle.run(cfg, run_dir)
         mp.setattr(train.Trainer, "log_train", original)
-        train.run(cfg, run_dir)
+        lifecycle.run(cfg, run_dir)
     return run_dir
 
 
@@ -219,17 +220,17 @@ def test_a_missing_extra_is_refused_before_compute_naming_it(tiny, monkeypatch):
     real = tracking.importlib.util.find_spec
     monkeypatch.setattr(tracking.importlib.util, "find_spec", lambda name: None if name == "wandb" else real(name))
     with pytest.raises(ConfigError, match=r'logger=wandb needs the wandb package: pip install -e "\.\[wandb\]"'):
-        validate(train.to_config(tiny("logger=[csv,wandb]")))
+        validate(lifecycle.to_config(tiny("logger=[csv,wandb]")))
 
 
 def test_an_unwritable_tracking_directory_is_refused_naming_the_key(tiny, tmp_path):
     (tmp_path / "file").write_text("")
     with pytest.raises(ConfigError, match=r"logger\.wandb\.dir: .*file/wandb cannot be created, .*file is not a dir"):
-        validate(train.to_config(tiny("logger=wandb", f"logger.wandb.dir={tmp_path / 'file' / 'wandb'}")))
+        validate(lifecycle.to_config(tiny("logger=wandb", f"logger.wandb.dir={tmp_path / 'file' / 'wandb'}")))
     with pytest.raises(ConfigError, match=r"logger\.mlflow\.tracking_uri: .*file is not a directory"):
-        validate(train.to_config(tiny("logger=mlflow", f"logger.mlflow.tracking_uri=sqlite:///{tmp_path}/file/m.db")))
+        validate(lifecycle.to_config(tiny("logger=mlflow", f"logger.mlflow.tracking_uri=sqlite:///{tmp_path}/file/m.db")))
     with pytest.raises(ConfigError, match="logger.wandb.mode='cloud': use one of offline, online, disabled"):
-        validate(train.to_config(tiny("logger=wandb", "logger.wandb.mode=cloud")))
+        validate(lifecycle.to_config(tiny("logger=wandb", "logger.wandb.mode=cloud")))
 
 
 def test_an_unknown_logger_is_refused_at_compose_time_naming_the_group():
@@ -239,4 +240,4 @@ def test_an_unknown_logger_is_refused_at_compose_time_naming_the_group():
 
 def test_the_logger_is_not_part_of_the_run_identity():  # nor a run-path segment: RUNTIME_KEYS (test_launch)
     plain, tracked = compose_config(*TINY), compose_config(*TINY, ALL)
-    assert identity_of(train.to_config(plain), 2) == identity_of(train.to_config(tracked), 2)
+    assert identity_of(lifecycle.to_config(plain), 2) == identity_of(lifecycle.to_config(tracked), 2)

@@ -11,7 +11,9 @@ import pytest
 import torch
 from helpers import compose_config
 
+import rdr.lifecycle as lifecycle
 import rdr.train as train
+from rdr.envs import make_env
 from rdr.identity import RunDirectoryConflict
 from rdr.records import RunDirectory
 from rdr.validation import ConfigError, validate
@@ -32,17 +34,17 @@ def digest(directory: Path) -> dict[str, str]:
 def test_compiled_runs_are_deterministic_and_have_their_own_identity(tiny, tmp_path):
     """compile=true with inductor (about a minute to compile): same seed, same numbers; its own identity."""
     cfg = tiny("compile=true")
-    train.run(cfg, tmp_path / "a")
-    train.run(cfg, tmp_path / "b")
+    lifecycle.run(cfg, tmp_path / "a")
+    lifecycle.run(cfg, tmp_path / "b")
     pd.testing.assert_frame_equal(read_eval(tmp_path / "a"), read_eval(tmp_path / "b"))
     assert json.loads((tmp_path / "a" / "result.json").read_text())["config"]["compile"] is True
     with pytest.raises(RunDirectoryConflict, match="compile: stored True"):
-        train.run(tiny(), tmp_path / "a")
+        lifecycle.run(tiny(), tmp_path / "a")
 
 
 def test_sinks_receive_every_logged_row_as_written_to_the_csv(tiny, tmp_path):
     rows: dict[str, list[dict]] = {"train": [], "eval": []}
-    train.run(tiny(), tmp_path, sinks=[lambda kind, row: rows[kind].append(dict(row))])
+    lifecycle.run(tiny(), tmp_path, sinks=[lambda kind, row: rows[kind].append(dict(row))])
     for kind in ("train", "eval"):
         csv = pd.read_csv(tmp_path / f"{kind}.csv")
         assert len(rows[kind]) == len(csv) > 0
@@ -51,8 +53,8 @@ def test_sinks_receive_every_logged_row_as_written_to_the_csv(tiny, tmp_path):
 
 def test_same_config_gives_identical_eval_csv(tiny, tmp_path):
     cfg = tiny()
-    train.run(cfg, tmp_path / "a")
-    train.run(cfg, tmp_path / "b")
+    lifecycle.run(cfg, tmp_path / "a")
+    lifecycle.run(cfg, tmp_path / "b")
     a, b = read_eval(tmp_path / "a"), read_eval(tmp_path / "b")
     assert len(a) == 3 and list(a["step"]) == [100, 200, 300]
     pd.testing.assert_frame_equal(a, b)
@@ -71,8 +73,8 @@ def test_same_config_gives_identical_eval_csv(tiny, tmp_path):
 
 def test_evaluation_never_touches_training(tiny, tmp_path):
     """Evaluation has its own env and RNGs: more evaluation episodes leave training unchanged."""
-    train.run(tiny("budget.eval_episodes=1"), tmp_path / "a")
-    train.run(tiny("budget.eval_episodes=3"), tmp_path / "b")
+    lifecycle.run(tiny("budget.eval_episodes=1"), tmp_path / "a")
+    lifecycle.run(tiny("budget.eval_episodes=3"), tmp_path / "b")
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a" / "train.csv"),
                                   pd.read_csv(tmp_path / "b" / "train.csv"))
     assert json.loads((tmp_path / "b" / "result.json").read_text())["steps"] == 300
@@ -81,7 +83,7 @@ def test_evaluation_never_touches_training(tiny, tmp_path):
 def test_every_evaluation_reseeds_the_evaluation_env(tiny, tmp_path):
     """As sfujim/TD3's eval_policy: each evaluation starts from seed + 100, so a fixed policy evaluated at two
     steps meets the same tasks. Random goals and a policy that stands still: return = -50 ||goal||."""
-    cfg = train.to_config(tiny("env.task_mode=per_episode", "budget.total_steps=200", "budget.eval_episodes=3",
+    cfg = lifecycle.to_config(tiny("env.task_mode=per_episode", "budget.total_steps=200", "budget.eval_episodes=3",
                                "seed=7"))
     trainer = train.Trainer(cfg, 2, torch.device("cpu"), RunDirectory(tmp_path))
     trainer.agent.eval_act = lambda obs: np.zeros(2, np.float32)
@@ -96,7 +98,7 @@ def test_every_evaluation_reseeds_the_evaluation_env(tiny, tmp_path):
 
 def test_evaluations_of_a_mujoco_task_start_from_the_same_noisy_states():
     """Hopper's reset noise: the episodes of one evaluation differ, two evaluations repeat each other."""
-    env = train.make_env("Hopper-v5", 100, max_episode_steps=20)
+    env = make_env("Hopper-v5", 100, max_episode_steps=20)
 
     class Fixed:  # a deterministic policy that reacts to the state
         def eval_act(self, obs):
@@ -108,20 +110,20 @@ def test_evaluations_of_a_mujoco_task_start_from_the_same_noisy_states():
 
 def test_completed_run_is_skipped_and_a_different_config_refused(tiny, tmp_path, capsys):
     run_dir = tmp_path / "run"
-    first = train.run(tiny(), run_dir)
+    first = lifecycle.run(tiny(), run_dir)
     before = digest(run_dir)
-    assert train.run(tiny(), run_dir) == first
+    assert lifecycle.run(tiny(), run_dir) == first
     assert "skipped" in capsys.readouterr().out
     with pytest.raises(RunDirectoryConflict, match=r"algo.actor_lr: stored 0.001, requested 0.0005"):
-        train.run(tiny("algo.actor_lr=0.0005"), run_dir)
+        lifecycle.run(tiny("algo.actor_lr=0.0005"), run_dir)
     assert digest(run_dir) == before
     # runtime-only keys do not make another experiment
-    assert train.run(tiny("threads=2"), run_dir) == first
+    assert lifecycle.run(tiny("threads=2"), run_dir) == first
 
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tiny, tmp_path, monkeypatch):
     cfg = tiny()
-    train.run(cfg, tmp_path / "whole")
+    lifecycle.run(cfg, tmp_path / "whole")
 
     original = train.Trainer.log_eval
     def crash_at_second_eval(self, *args):
@@ -131,11 +133,11 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tiny, tmp_path, mon
 
     monkeypatch.setattr(train.Trainer, "log_eval", crash_at_second_eval)
     with pytest.raises(KeyboardInterrupt):
-        train.run(cfg, tmp_path / "cut")
+        lifecycle.run(cfg, tmp_path / "cut")
     record = json.loads((tmp_path / "cut" / "result.json").read_text())
     assert record["status"] == "failed" and "KeyboardInterrupt" in record["error"]
     monkeypatch.setattr(train.Trainer, "log_eval", original)
-    train.run(cfg, tmp_path / "cut")
+    lifecycle.run(cfg, tmp_path / "cut")
     pd.testing.assert_frame_equal(read_eval(tmp_path / "whole"), read_eval(tmp_path / "cut"))
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "whole" / "train.csv"),
                                   pd.read_csv(tmp_path / "cut" / "train.csv"))
@@ -153,13 +155,13 @@ def test_another_checkpoint_or_log_cadence_resumes_a_run_stored_with_the_old_ide
 
     monkeypatch.setattr(train.Trainer, "log_eval", crash_at_last_eval)
     with pytest.raises(KeyboardInterrupt):
-        train.run(tiny(), tmp_path)
+        lifecycle.run(tiny(), tmp_path)
     monkeypatch.setattr(train.Trainer, "log_eval", original)
     record = json.loads((tmp_path / "result.json").read_text())
     assert "checkpoint_every" not in record["identity"]["budget"]
     record["identity"]["budget"].update(checkpoint_every=100, log_every=20)  # as the earlier code stored it
     (tmp_path / "result.json").write_text(json.dumps(record))
-    train.run(tiny("budget.checkpoint_every=50", "budget.log_every=40"), tmp_path)
+    lifecycle.run(tiny("budget.checkpoint_every=50", "budget.log_every=40"), tmp_path)
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["status"] == "completed" and "checkpoint_every" not in result["identity"]["budget"]
     assert list(read_eval(tmp_path)["step"]) == [100, 200, 300]
@@ -173,7 +175,7 @@ def test_failed_run_records_the_traceback(tiny, tmp_path, monkeypatch):
 
     monkeypatch.setattr("rdr.algos.darc.DARC.update", explode)
     with pytest.raises(RuntimeError, match="boom"):
-        train.run(tiny(), tmp_path)
+        lifecycle.run(tiny(), tmp_path)
     record = json.loads((tmp_path / "result.json").read_text())
     assert record["status"] == "failed" and "boom in update" in record["traceback"]
 
@@ -199,7 +201,7 @@ gym.register("RDRTest/EndsAtSeven-v0", entry_point=EndsAtSeven)
 
 @pytest.mark.parametrize(("horizon", "not_done_at_episode_end"), [(10, 0.0), (5, 1.0)])
 def test_termination_masks_the_bootstrap_and_truncation_does_not(tiny, horizon, not_done_at_episode_end, tmp_path):
-    cfg = train.to_config(tiny("env.id=RDRTest/EndsAtSeven-v0", "env.task_mode=null",
+    cfg = lifecycle.to_config(tiny("env.id=RDRTest/EndsAtSeven-v0", "env.task_mode=null",
                                f"env.max_episode_steps={horizon}", "budget.total_steps=120",
                                "budget.start_steps=100", "budget.eval_every=20", "budget.final_window=20"))
     trainer = train.Trainer(cfg, 2, torch.device("cpu"), RunDirectory(tmp_path))
@@ -231,7 +233,7 @@ def test_termination_masks_the_bootstrap_and_truncation_does_not(tiny, horizon, 
 ])
 def test_bad_input_is_refused_before_any_compute(tiny, tmp_path, overrides, message):
     with pytest.raises(ConfigError, match=message):
-        train.run(tiny(*overrides), tmp_path / "run")
+        lifecycle.run(tiny(*overrides), tmp_path / "run")
     assert not (tmp_path / "run").exists()
 
 
@@ -243,15 +245,15 @@ def test_a_refused_launch_leaves_no_trace_in_the_directory_hydra_made(tiny, tmp_
         (made / "launch.log").write_text("")
     (earlier / "result.json").write_text("{}")  # an earlier run's record stays, with its log
     for made in (fresh, earlier):
-        monkeypatch.setattr(train, "hydra_run_dir", lambda made=made: made)
+        monkeypatch.setattr(lifecycle, "hydra_run_dir", lambda made=made: made)
         with pytest.raises(ConfigError, match="seed=-1"):
-            train.run(tiny("seed=-1"))
+            lifecycle.run(tiny("seed=-1"))
     assert not fresh.exists()
     assert sorted(p.name for p in earlier.iterdir()) == ["launch.log", "result.json"]
 
 
 def test_the_largest_seed_is_accepted(tiny):
-    assert validate(train.to_config(tiny("seed=4294967295")))[0] == 2
+    assert validate(lifecycle.to_config(tiny("seed=4294967295")))[0] == 2
 
 
 def test_unknown_algorithm_lists_the_choices():

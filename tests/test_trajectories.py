@@ -10,11 +10,13 @@ import pytest
 import torch
 from helpers import TINY, assert_states_equal, compose_config
 
+import rdr.lifecycle as lifecycle
 import rdr.train as train
 from analysis import trajectories as plots
 from rdr.algos import agent_class
+from rdr.build import env_spec, make_run_env
 from rdr.envs import ENV_IDS, agent_position, make_env
-from rdr.runs import load_agent, make_run_env
+from rdr.runs import load_agent
 from rdr.trajectories import (
     PERTURBATIONS,
     load_trajectories,
@@ -31,7 +33,7 @@ TIMING = ["wall_time_s", "env_steps_per_s"]
 def run_dir(tmp_path_factory):
     """A tiny completed DARC run on 2DNav-v1 (50-step episodes); its checkpoint is kept."""
     path = tmp_path_factory.mktemp("run") / "darc"
-    train.run(compose_config(*TINY, "keep_checkpoint=true"), path)
+    lifecycle.run(compose_config(*TINY, "keep_checkpoint=true"), path)
     return path
 
 
@@ -138,7 +140,7 @@ def test_recording_at_every_evaluation_leaves_training_unchanged(run_dir, tmp_pa
         save_trajectories(trajectory_file(self.run_dir.path, step), data)
 
     monkeypatch.setattr(train.Trainer, "log_eval", log_eval_and_record)
-    train.run(compose_config(*TINY), tmp_path)
+    lifecycle.run(compose_config(*TINY), tmp_path)
     assert sorted(p.name for p in (tmp_path / "trajectories").iterdir()) == ["step100.npz", "step200.npz",
                                                                              "step300.npz"]
     for name in ("eval.csv", "train.csv"):
@@ -168,9 +170,9 @@ def test_mujoco_perturbation_moves_the_arm_not_the_target():
 
 def untrained(env):
     """An untrained agent for the task config `env`: pictures and shapes need no learning."""
-    cfg = train.to_config(compose_config(*TINY, f"env={env}"))
+    cfg = lifecycle.to_config(compose_config(*TINY, f"env={env}"))
     env = make_run_env(cfg, 0)
-    agent = agent_class(cfg.algo.name)(train.env_spec(env), cfg.algo, 2, 0.0, torch.device("cpu"), 0)
+    agent = agent_class(cfg.algo.name)(env_spec(env), cfg.algo, 2, 0.0, torch.device("cpu"), 0)
     return cfg, agent
 
 

@@ -2,7 +2,7 @@
 workers that run trials against the shared storage.
 
 Every run of a trial is composed from conf/ with Hydra's compose API, exactly as `python launch.py OVERRIDES`
-would compose it, and trained by `rdr.train.run` in the directory launch.py would use: the study's runs are
+would compose it, and trained by `rdr.lifecycle.run` in the directory launch.py would use: the study's runs are
 ordinary run directories under RUN_ROOT/STUDY/, which the analysis reads like any sweep.
 """
 
@@ -24,7 +24,7 @@ from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 from optuna.trial import TrialState
 
 import rdr.hydra_config
-from rdr import train
+from rdr import lifecycle
 from rdr.tune.score import normalised_return
 from rdr.tune.space import Param, SpecError
 from rdr.validation import ConfigError, validate
@@ -98,7 +98,7 @@ def check_runs(plan: Plan) -> None:
         for value in param.extremes():
             for overrides in plan.run_overrides({param.key: value}):
                 try:
-                    validate(train.to_config(compose_run(overrides)[0]))
+                    validate(lifecycle.to_config(compose_run(overrides)[0]))
                 except (ConfigError, HydraException, OmegaConfBaseException) as err:
                     raise SpecError(f"{param.key}={value} (an edge of the search space) cannot run: {err}") from None
 
@@ -200,7 +200,8 @@ class PruningSink:
         step = int(row["step"])
         self.trial.report(self.score(row["return_mean"]), self.offset + step)
         if step < self.total_steps and self.trial.should_prune():
-            raise train.StopRun("pruned", f"pruned at step {step}: below the pruner's threshold of the other trials")
+            raise lifecycle.StopRun("pruned",
+                                    f"pruned at step {step}: below the pruner's threshold of the other trials")
 
 
 def objective(plan: Plan, trial: optuna.Trial) -> float:
@@ -213,8 +214,8 @@ def objective(plan: Plan, trial: optuna.Trial) -> float:
         total = int(cfg.budget.total_steps)
         sink = PruningSink(trial, offset, total, lambda ret, env=cfg.env.name: plan.score(env, ret))
         try:
-            final = train.run(cfg, run_dir, sinks=[sink])
-        except train.StopRun as stop:
+            final = lifecycle.run(cfg, run_dir, sinks=[sink])
+        except lifecycle.StopRun as stop:
             raise optuna.TrialPruned(str(stop)) from None
         scores.append(plan.score(cfg.env.name, final))
         offset += total

@@ -1,0 +1,249 @@
+"""A run's lifecycle around the training loop (rdr/train.py): validate the config, claim the run directory, decide
+whether to skip, resume or refuse, place the run on its device, and record in result.json how it ended.
+
+`run(cfg)` is the entry point of every run: launch.py and rdr-train (through rdr/cli.py), the tuner's trials,
+the tests. How a run ends, and the status result.json records:
+
+    completed    the loop reached the budget; agent.pt holds the trained networks
+    interrupted  a preemption signal (PreemptionGuard): a checkpoint was saved, rerunning the command resumes
+    StopRun's    a row sink ended the run early with a status of its own (the tuner's pruner: "pruned")
+    diverged     the loop raised Diverged (a loss or a parameter became NaN or infinite)
+    failed       anything else, Ctrl-C included
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import signal
+import sys
+import threading
+import traceback
+from collections.abc import Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra.errors import CompactHydraException
+from omegaconf import DictConfig, OmegaConf
+
+from rdr import checkpoint, devices, tracking
+from rdr.config import Config, run_path
+from rdr.identity import identity_of
+from rdr.records import RunDirectory, provenance
+from rdr.train import Diverged, RowSink, Trainer
+from rdr.validation import ConfigError, validate
+
+
+class StopRun(Exception):
+    """Raised by a sink to end the run early (the tuner's pruner); the run is recorded with `status`
+    (e.g. "pruned"), not as failed."""
+
+    def __init__(self, status: str, reason: str) -> None:
+        super().__init__(reason)
+        self.status = status
+
+
+class Preempted(BaseException):
+    """A preemption signal arrived; a checkpoint was saved at `step`."""
+
+    def __init__(self, signum: int, step: int) -> None:
+        super().__init__(f"{signal.Signals(signum).name} at step {step}; checkpoint saved")
+        self.signum, self.step = signum, step
+
+
+class PreemptionGuard:
+    """Turns SIGTERM, SIGUSR1 and SIGUSR2 (SLURM's preemption and time-limit warnings; submitit uses USR2)
+    into a flag that `check`, called by the loop after each step, acts on: the checkpoint is taken between
+    two steps."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self.previous: dict[int, object] = {}
+
+    def __enter__(self) -> PreemptionGuard:
+        if threading.current_thread() is threading.main_thread():  # handlers can only be set there
+            for signum in self.SIGNALS:
+                self.previous[signum] = signal.signal(signum, self._note)
+        return self
+
+    def _note(self, signum: int, frame: object) -> None:
+        self.signal = signum
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self.previous.items():
+            signal.signal(signum, handler)
+
+    def check(self, trainer: Trainer) -> None:
+        """After a signal: checkpoint the run and stop it (Preempted)."""
+        if self.signal is not None:
+            trainer.save_checkpoint()
+            raise Preempted(self.signal, trainer.progress.step)
+
+    def pass_on(self, signum: int) -> None:
+        """After the checkpoint: hand the signal to whoever handled it before (submitit requeues the job),
+        or end the process the way the signal would have."""
+        handler = self.previous.get(signum)
+        if callable(handler):
+            handler(signum, None)
+        raise SystemExit(128 + signum)
+
+
+def to_config(cfg: DictConfig | Config) -> Config:
+    return cfg if isinstance(cfg, Config) else OmegaConf.to_object(cfg)
+
+
+def default_run_dir(cfg: Config) -> Path:
+    """Where Hydra would put this run (used when `run` is called without Hydra, e.g. from tests)."""
+    tail = run_path(cfg.algo.name, cfg.env.name, cfg.beta, cfg.n_actors, cfg.algo.default_actors, cfg.seed)
+    return Path(cfg.run_root) / cfg.sweep / tail
+
+
+def hydra_run_dir() -> Path | None:
+    from hydra.core.hydra_config import HydraConfig
+
+    return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else None
+
+
+def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequence[RowSink] = ()) -> float:
+    """Validate, then train (or resume from a verified checkpoint, or skip a completed or diverged run) in the
+    run directory; the final return (NaN for a skipped diverged run). `sinks` receive every logged row (see
+    RowSink). A refused launch changes nothing in the directory and leaves no .hydra_pending/ behind."""
+    config = to_config(cfg)
+    try:
+        n_actors, device = validate(config)
+    except ConfigError:
+        made_by_hydra = None if run_dir else hydra_run_dir()
+        if made_by_hydra is not None:  # Hydra made the directory before calling run: leave no trace of the refusal
+            RunDirectory(made_by_hydra).remove_if_refused()
+        raise
+    directory = RunDirectory(run_dir or hydra_run_dir() or default_run_dir(config))
+    identity = identity_of(config, n_actors, device.type)
+    try:
+        with directory.lock():
+            stored = directory.check_identity(identity)  # result.json, read once
+            skipped = skip_reason(stored, config.retry)
+            if skipped:
+                directory.discard_hydra_files()
+                print(f"skipped: {directory.path} {skipped}")
+                return stored["final_return"] if stored.get("status") == "completed" else math.nan
+            # verifies everything a resume reads, before anything is changed
+            found = None if config.retry == "restart" else checkpoint.find(directory, identity)
+            directory.adopt_hydra_files()
+            with devices.placed(device, config.jobs_per_gpu) as placed:
+                return _train_in(directory, config, n_actors, placed, identity, found, sinks)
+    except CompactHydraException:  # busy, another experiment's files, a checkpoint that fails verification
+        directory.discard_hydra_files()
+        raise
+
+
+def skip_reason(stored: dict | None, retry: str | None) -> str | None:
+    """Why a rerun leaves the run alone: it completed (never trained again), or it diverged and no retry
+    was asked for."""
+    if stored is None:
+        return None
+    if stored.get("status") == "completed":
+        return f"already completed (final return {stored['final_return']})"
+    if stored.get("status") == "diverged" and retry is None:
+        return (f"diverged ({stored.get('error')}); rerun with retry=diverged to resume it from its last good "
+                "checkpoint, or retry=restart to start it again from step 0")
+    return None
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _record(cfg: Config, n_actors: int, device: torch.device, identity: dict,
+            found: checkpoint.Verified | None) -> dict:
+    """result.json of a run that starts (or resumes) now: status running."""
+    record = {"status": "running", "algo": cfg.algo.name, "env": cfg.env.name, "beta": cfg.beta,
+              "n_actors": n_actors, "seed": cfg.seed, "sweep": cfg.sweep, "budget": cfg.budget.name,
+              "final_return": None, "steps": 0, "total_steps": cfg.budget.total_steps, "wall_time_s": None,
+              "env_steps_per_s": None, "error": None, "traceback": None, "device": str(device),
+              "torch_threads": torch.get_num_threads(), **provenance(), "started_at": _now(), "finished_at": None,
+              "identity": identity, "config": OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)}
+    if found is not None:
+        record["resumed_from"] = {"file": found.path.name, "step": found.step, "rejected": found.rejected}
+    return record
+
+
+def _resume(trainer: Trainer, directory: RunDirectory, found: checkpoint.Verified | None) -> None:
+    """Restore the verified checkpoint and trim the logs to it; without one, clear what an earlier attempt
+    left (retry=restart, or the files of a save that never committed)."""
+    if found is None:
+        directory.remove_checkpoint()
+        directory.eval_log.remove()
+        directory.train_log.remove()
+        return
+    trainer.restore(found.state, found.header["replay"])
+    checkpoint.set_aside_rejected(directory, found)
+    for csv_log in (directory.eval_log, directory.train_log):
+        csv_log.trim_after(trainer.progress.step)
+    for line in found.rejected:
+        print(f"warning: {line}", file=sys.stderr)
+    fallback = f" (the previous good checkpoint, {found.path.name}; logs trimmed to it)"
+    print(f"resuming {directory.path} from step {trainer.progress.step}"
+          + (fallback if found.path != directory.checkpoint_path else ""))
+
+
+def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict,
+              found: checkpoint.Verified | None, sinks: Sequence[RowSink] = ()) -> float:
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    seed_everything(cfg.seed)
+    record = _record(cfg, n_actors, device, identity, found)
+    directory.write_result(record)
+    trainer: Trainer | None = None
+    with PreemptionGuard() as guard:
+        try:
+            trainer = Trainer(cfg, n_actors, device, directory, sinks)
+            _resume(trainer, directory, found)
+            with tracking.open_trackers(cfg, directory.path, trainer.progress.step) as trackers:
+                trainer.sinks.append(trackers)
+                trainer.train(after_step=guard.check)
+                trackers.summary({"final_return": trainer.final_return()})
+        except Preempted as stop:
+            record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
+            _write_final_record(directory, record)
+            print(f"{stop}: rerun the same command to resume {directory.path}")
+            guard.pass_on(stop.signum)
+        except StopRun as stop:
+            record.update(status=stop.status, error=str(stop), steps=trainer.progress.step, finished_at=_now())
+            _write_final_record(directory, record)
+            if not cfg.keep_checkpoint:
+                directory.remove_checkpoint()  # a stopped run is not resumed; its replay buffer can be GBs
+            raise
+        except BaseException as err:  # KeyboardInterrupt included: the record must say the run did not finish
+            status = "diverged" if isinstance(err, Diverged) else "failed"
+            record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
+                          steps=trainer.progress.step if trainer else 0, finished_at=_now())
+            _write_final_record(directory, record)
+            raise
+    result = trainer.final_return()
+    checkpoint.save(directory.agent_path, trainer.agent.state_dict())
+    record.update(status="completed", final_return=result, steps=trainer.progress.step,
+                  wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
+    directory.write_result(record)
+    if not cfg.keep_checkpoint:
+        directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
+    print(f"final return {result:.3f}  ({cfg.algo.name} on {cfg.env.name}, beta={cfg.beta}, "
+          f"{n_actors} actor(s), seed {cfg.seed})\nrun directory: {directory.path}")
+    return result
+
+
+def _write_final_record(directory: RunDirectory, record: dict) -> None:
+    """Record how the run ended; if even that fails (disk full), say so without hiding the first error."""
+    try:
+        directory.write_result(record)
+    except OSError as err:
+        print(f"could not update {directory.result_path}: {err}", file=sys.stderr)
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")

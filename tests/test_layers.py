@@ -1,0 +1,108 @@
+"""The import graph of the packages (rdr, analysis, hydra_plugins): every module sits in one layer of LAYERS,
+imports only from its own layer or lower ones, and no imports form a cycle.
+
+LAYERS is the one definition of the layering, lowest first. A module is placed by the longest name in it that
+is the module's own name or a package above it; a new module that fits none makes the test fail until it is
+placed. Imports under `if TYPE_CHECKING:` are not dependencies and are left out."""
+
+import ast
+import functools
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("rdr", "analysis", "hydra_plugins")
+
+LAYERS = (
+    ("foundations: config schema, run identity, tasks, networks, population strategies",
+     ("rdr", "rdr.config", "rdr.identity", "rdr.devices", "rdr.rates", "rdr.confhelp", "rdr.hydra_compat",
+      "rdr.envs", "rdr.nets", "rdr.regularizer", "rdr.population")),
+    ("storage: the run directory and what a resume reads", ("rdr.records", "rdr.buffer", "rdr.checkpoint")),
+    ("analysis: reads run directories, never the training code", ("analysis",)),
+    ("methods, and what the loop records or reports", ("rdr.algos", "rdr.selective", "rdr.trajectories",
+                                                        "rdr.tracking")),
+    ("validation, and a run's parts built from its config", ("rdr.validation", "rdr.build")),
+    ("the training loop", ("rdr.train",)),
+    ("the run's lifecycle", ("rdr.lifecycle",)),
+    ("entry points: launch, sweep, dry run, tuner, loaders, renderer",
+     ("rdr.cli", "rdr.hydra_config", "rdr.plan", "rdr.progress", "rdr.runs", "rdr.render", "rdr.tune",
+      "hydra_plugins")),
+)
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def modules() -> dict[str, Path]:
+    return {module_name(p): p for package in PACKAGES for p in sorted((ROOT / package).rglob("*.py"))}
+
+
+def _type_checking_only(node: ast.AST) -> bool:
+    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def imports(path: Path, name: str, known: set[str]) -> set[str]:
+    """The known modules that the module `name` at `path` imports, wherever in it (lazy imports count)."""
+    found: set[str] = set()
+    pending: list[ast.AST] = [ast.parse(path.read_text())]
+    while pending:
+        node = pending.pop()
+        if _type_checking_only(node):
+            pending.extend(node.orelse)
+            continue
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, f"{path}: a relative import; the packages import absolutely"
+            found.add(node.module)
+            found.update(f"{node.module}.{alias.name}" for alias in node.names)
+        pending.extend(ast.iter_child_nodes(node))
+    return {m for m in found if m in known and m != name}
+
+
+def layer_of(name: str) -> int:
+    best = max(((len(prefix), i) for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes
+                if name == prefix or name.startswith(f"{prefix}.")), default=None)
+    assert best is not None, f"{name} is in no layer of tests/test_layers.py LAYERS: place it there"
+    return best[1]
+
+
+@functools.cache
+def graph() -> dict[str, set[str]]:
+    found = modules()
+    return {name: imports(path, name, set(found)) for name, path in found.items()}
+
+
+def test_no_module_imports_from_a_higher_layer():
+    upward = [f"{name} ({LAYERS[layer_of(name)][0].split(':')[0]}) imports {dep} "
+              f"({LAYERS[layer_of(dep)][0].split(':')[0]})"
+              for name, deps in sorted(graph().items()) for dep in sorted(deps) if layer_of(dep) > layer_of(name)]
+    assert upward == []
+
+
+def test_the_imports_form_no_cycle():
+    edges = graph()
+    state: dict[str, str] = {}
+    cycles = []
+
+    def visit(name: str, trail: list[str]) -> None:
+        state[name] = "open"
+        for dep in sorted(edges[name]):
+            if state.get(dep) == "open":
+                cycles.append(" -> ".join([*trail[trail.index(dep):], dep]))
+            elif dep not in state:
+                visit(dep, [*trail, dep])
+        state[name] = "done"
+
+    for name in sorted(edges):
+        if name not in state:
+            visit(name, [name])
+    assert cycles == []
+
+
+def test_the_lifecycle_is_what_the_entry_points_call_and_the_loop_knows_none_of_them():
+    edges = graph()
+    for caller in ("rdr.cli", "rdr.plan", "rdr.tune.study"):
+        assert "rdr.lifecycle" in edges[caller] and "rdr.train" not in edges[caller], caller
+    assert "rdr.train" not in edges["rdr.runs"]  # a finished run's parts come from rdr.build, as the loop's do
