@@ -8,10 +8,35 @@ puts them in Hydra's ConfigStore and registers the resolvers the run-directory t
 from __future__ import annotations
 
 import os
+from collections.abc import Collection
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from omegaconf import MISSING
+
+
+class Check(NamedTuple):
+    """One key's check: whether its value is allowed, and what is (a refusal reads `algo.KEY=VALUE: allowed`)."""
+
+    ok: bool
+    allowed: str
+
+
+def positive(value: float) -> Check:
+    return Check(value > 0, "must be positive")
+
+
+def at_least(value: float, low: float) -> Check:
+    return Check(value >= low, f"must be >= {low}")
+
+
+def within(value: float, low: float, high: float, low_open: bool = False) -> Check:
+    above = low < value if low_open else low <= value
+    return Check(above and value <= high, f"must lie in {'(' if low_open else '['}{low}, {high}]")
+
+
+def one_of(value: str, choices: Collection[str]) -> Check:
+    return Check(value in choices, f"choose one of {sorted(choices)}")
 
 
 @dataclass
@@ -31,6 +56,21 @@ class AlgoConfig:
     expl_noise: float = 0.1  # std of the exploration noise, in units of the action bound
     policy_noise: float = 0.2  # target policy smoothing noise std, in units of the action bound
     noise_clip: float = 0.5  # clip of the smoothing noise, in units of the action bound
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        """The check of each of this config's keys (below `algo.`, dotted for nested settings: es.sigma_init),
+        for a run with `n_actors` actors. A method's config returns {**super().checks(n_actors), ...} with one
+        entry per key it adds; rdr.validation applies them all before any directory exists, and constructors
+        assume they passed. Keys typed bool need none (the schema checks their type), and every number is finite
+        by then (rdr.validation checks every float of the config first). `name` and `default_actors` are the
+        registry's (rdr.validation.check_algo)."""
+        return {"hidden": Check(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
+                                "needs at least one positive layer width"),
+                "actor_lr": positive(self.actor_lr), "critic_lr": positive(self.critic_lr),
+                "gamma": within(self.gamma, 0, 1, low_open=True), "tau": within(self.tau, 0, 1, low_open=True),
+                "batch_size": positive(self.batch_size), "buffer_size": positive(self.buffer_size),
+                "policy_freq": positive(self.policy_freq), "expl_noise": at_least(self.expl_noise, 0),
+                "policy_noise": at_least(self.policy_noise, 0), "noise_clip": at_least(self.noise_clip, 0)}
 
 
 @dataclass

@@ -21,6 +21,7 @@ from torch import Tensor
 from torch.nn.functional import one_hot
 
 from rdr.buffer import ReplayBuffer
+from rdr.config import Check, at_least, positive, within
 
 WINDOW = 1024  # slots weighed afresh on every draw; see SelectiveSampler.sample
 Behaviour = Callable[[Tensor], Tensor]  # states [B, O] -> every actor's behaviour action [N, B, A]
@@ -40,6 +41,12 @@ class SelectiveSettings:
     js_bins: int = 20
     temperature: float = 0.1 * math.log(2)  # T: a JS gap of 0.1 ln 2 (a tenth of its range) is a factor e
     rho: float = 0.5  # fraction of each minibatch drawn selectively
+
+    def selective_checks(self) -> dict[str, Check]:
+        """The check of each setting (SER-DA's config hook includes them); one bin would make every JS 0."""
+        counts = ("clusters", "refit_every", "fit_subsample", "kmeans_batch", "kmeans_iters", "js_every", "js_samples")
+        return {**{key: positive(getattr(self, key)) for key in counts}, "js_bins": at_least(self.js_bins, 2),
+                "temperature": positive(self.temperature), "rho": within(self.rho, 0, 1)}
 
 
 def nearest(x: Tensor, centroids: Tensor) -> Tensor:

@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 import rdr.hydra_config
+from rdr.config import AlgoConfig, Config
 from rdr.nets import EnsembleMLP
+from rdr.validation import ConfigError, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -63,6 +69,20 @@ def compose_config(*overrides: str):
     """The config `python launch.py OVERRIDES...` would run."""
     with initialize_config_dir(str(CONF), version_base="1.3"):
         return compose("config", overrides=list(overrides))
+
+
+@functools.cache
+def smoke_run() -> Config:
+    """The config of a smoke run at beta 0 (composed once; copy it before changing it)."""
+    return OmegaConf.to_object(compose_config(*SMOKE, "beta=0"))
+
+
+def refused(algo: AlgoConfig, n_actors: int | None = None, beta: float = 0.0, **run) -> str:
+    """Why validation refuses a smoke run of the algorithm config `algo` (it must refuse it): its message."""
+    cfg = dataclasses.replace(smoke_run(), algo=algo, n_actors=n_actors, beta=beta, **run)
+    with pytest.raises(ConfigError) as err:
+        validate(cfg)
+    return str(err.value)
 
 
 def member_forward(net: EnsembleMLP, m: int, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

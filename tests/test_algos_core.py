@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import actor_action, launch_run, member_forward, q_value
+from helpers import actor_action, launch_run, member_forward, q_value, refused
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 import rdr.algos.base as base
@@ -325,8 +325,7 @@ def test_same_seed_same_updates_bit_for_bit():
                                                ("darc", 15, True), ("darc", 25, True)])
 def test_actor_counts(name, n, ok):
     if not ok:
-        with pytest.raises(ValueError, match=f"n_actors={n}"):
-            make(name, n)
+        assert f"n_actors={n}: {name} takes" in refused(REGISTRY[name].config_class(name=name), n_actors=n)
         return
     agent = make(name, n)
     logs = agent.update(filled_buffer())

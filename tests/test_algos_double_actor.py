@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value
+from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value, refused
 from omegaconf import OmegaConf
 
 import rdr.algos.base
@@ -170,8 +170,8 @@ def test_gd3_operator_limits():
 
 
 def test_gd3_rejects_an_unknown_activation():
-    with pytest.raises(ValueError, match="activation"):
-        GD3Config(name="gd3", activation="softmax")  # the reference's default, which HEAD GD3.py cannot run
+    # softmax: the reference's default, which HEAD GD3.py cannot run
+    assert "algo.activation='softmax': choose one of" in refused(GD3Config(name="gd3", activation="softmax"))
 
 
 # ----- TDDR ------------------------------------------------------------------------------------------------
@@ -465,9 +465,10 @@ def test_serda_bases_and_their_params():
     agent = make("serda", base="gd3", base_params={"activation": "exponential", "act_beta": 0.5})
     assert isinstance(agent.base, GD3) and agent.base.cfg.activation == "exponential"
     assert agent.base.cfg.hidden == [8] and agent.base.cfg.batch_size == B  # shared values pass through
-    for bad in ({"base": "cal"}, {"base_params": {"nu": "high"}}, {"base_params": {"bogus": 1}}, {"rho": 1.5}):
-        with pytest.raises(ValueError):
-            SERDAConfig(name="serda", **bad)
+    for bad, says in (({"base": "cal"}, "algo.base='cal'"), ({"base_params": {"nu": "high"}}, "algo.base_params="),
+                      ({"base_params": {"bogus": 1}}, "Key 'bogus' not in 'DARCConfig'"),
+                      ({"rho": 1.5}, "algo.rho=1.5")):
+        assert says in refused(SERDAConfig(name="serda", **bad))
 
 
 @pytest.mark.parametrize(("env", "nu"), [("hopper", 0.15), ("humanoid", 0.05), ("nav2d_v1", 0.1)])
@@ -484,7 +485,7 @@ def test_serda_over_another_base_does_not_get_darcs_values():
     cfg = composed("algo=serda", "algo.base=gd3", "env=hopper")
     base = base_config(cfg.algo)
     assert isinstance(base, GD3Config) and not hasattr(base, "nu")
-    with pytest.raises(ValueError, match="base_params"):  # DARC's key given to GD3 is still refused
+    with pytest.raises(ValueError, match="must fit algo.base=gd3's config"):  # DARC's key given to GD3 is refused
         base_config(composed("algo=serda", "algo.base=gd3", "env=hopper", "+algo.base_params.nu=0.15").algo)
 
 
@@ -620,8 +621,8 @@ def test_config_composes(name, expected):
 def test_serda_config_takes_a_base_and_its_params():
     cfg = composed("algo=serda", "algo.base=gd3", "+algo.base_params.activation=tanh")
     assert cfg.algo.base_params == {"activation": "tanh"}
-    with pytest.raises(ValueError, match="algo.base"):
-        composed("algo=serda", "algo.base=cal")
+    bad_base = composed("algo=serda", "algo.base=cal").algo
+    assert "algo.base='cal': choose one of ['darc', 'gd3', 'tddr']" in refused(bad_base)
 
 
 @pytest.mark.parametrize("overrides", [

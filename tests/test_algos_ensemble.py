@@ -22,6 +22,7 @@ from helpers import (
     launch_run,
     member_forward,
     q_value,
+    refused,
     train_columns,
 )
 from omegaconf import OmegaConf
@@ -237,8 +238,7 @@ def test_ccep_actor_outputs_are_the_contexts_of_one_network() -> None:
 
 
 def test_ccep_needs_two_contexts() -> None:
-    with pytest.raises(ValueError, match="2 or more"):
-        ccep(1)
+    assert "n_actors=1: ccep takes 2 or more actors" in refused(CCEPConfig(name="ccep"), n_actors=1)
 
 
 # ----- TEEN ----------------------------------------------------------------------------------------------
@@ -381,8 +381,7 @@ def test_teen_discriminator_learns_only_from_the_agents_own_transitions(monkeypa
 
 
 def test_teen_rejects_an_unknown_variant() -> None:
-    with pytest.raises(ValueError, match="teen_variant"):
-        teen(teen_variant="bogus")
+    assert "algo.teen_variant='bogus': choose one of" in refused(TEENConfig(name="teen", teen_variant="bogus"))
 
 
 # ----- both: RDR gating, state -------------------------------------------------------------------------

@@ -20,6 +20,7 @@ from helpers import (
     launch_run,
     member_forward,
     q_value,
+    refused,
     train_columns,
 )
 from omegaconf import OmegaConf
@@ -252,10 +253,8 @@ def test_config_composes(name: str) -> None:
 
 
 def test_n_grad_must_fit_the_population() -> None:
-    with pytest.raises(ValueError, match="n_grad"):
-        make(n_grad=5)
-    with pytest.raises(ValueError, match="2 or more"):
-        make(n=1)
+    assert "algo.n_grad=5: must lie in [1, 4]" in refused(CEPGConfig(name="cepg", n_grad=5), n_actors=4)
+    assert "n_actors=1: cepg takes 2 or more actors" in refused(CEPGConfig(name="cepg"), n_actors=1)
 
 
 @pytest.mark.parametrize("name", ["cmaes", "cepg"])

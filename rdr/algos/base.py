@@ -58,7 +58,6 @@ class Agent(ABC):
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, n_actors: int, beta: float, device: torch.device,
                  seed: int) -> None:
-        self.check_actor_count(n_actors)
         self.spec, self.cfg, self.n_actors, self.beta, self.device = spec, cfg, n_actors, beta, device
         self.max_action = torch.as_tensor(spec.max_action, dtype=torch.float32, device=device)
         self.rng = np.random.default_rng(seed)  # exploration noise; torch's global RNG drives the rest
@@ -70,9 +69,8 @@ class Agent(ABC):
         return f"{cls.min_actors} or more" if cls.max_actors is None else f"{cls.min_actors} to {cls.max_actors}"
 
     @classmethod
-    def check_actor_count(cls, n_actors: int) -> None:
-        if n_actors < cls.min_actors or (cls.max_actors is not None and n_actors > cls.max_actors):
-            raise ValueError(f"n_actors={n_actors}: {cls.name} takes {cls.accepted_actors()} actors")
+    def accepts(cls, n_actors: int) -> bool:
+        return n_actors >= cls.min_actors and (cls.max_actors is None or n_actors <= cls.max_actors)
 
     @abstractmethod
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:

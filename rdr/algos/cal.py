@@ -19,7 +19,7 @@ from torch import Tensor, nn
 
 from rdr.algos.base import ActorCritic, EnvSpec
 from rdr.buffer import Batch
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, within
 from rdr.nets import EnsembleLinear
 
 
@@ -30,6 +30,9 @@ class CALConfig(AlgoConfig):
     cal_beta: float = 0.019  # beta_CAL, the advantage-learning weight (named apart from RDR's beta)
     pure_al: bool = False  # the reference's pure_al: Q'_i(s, a) replaces the min in r~
     orthogonal_init: bool = False  # the reference's weight_init: orthogonal weights, zero biases
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        return {**super().checks(n_actors), "cal_beta": within(self.cal_beta, 0, 1)}  # an advantage-learning weight
 
 
 @dataclass

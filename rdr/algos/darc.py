@@ -14,7 +14,7 @@ from torch import Tensor
 
 from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, at_least, within
 from rdr.nets import off_diagonal
 
 
@@ -24,6 +24,9 @@ class DARCConfig(AlgoConfig):
     policy_freq: int = 1  # the reference parses --policy-freq and ignores it: every pair, every env step
     nu: float = 0.1  # q_weight: weight of the min over actors in the soft mix
     reg: float = 0.005  # lambda: weight of the cross-critic regulariser
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        return {**super().checks(n_actors), "nu": within(self.nu, 0, 1), "reg": at_least(self.reg, 0)}
 
 
 class DARC(ActorCritic):

@@ -29,7 +29,7 @@ from torch import Tensor, nn
 
 from rdr.algos.base import ActorCritic, Agent, EnvSpec
 from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, at_least, positive, within
 from rdr.nets import ActorEnsemble, adam, soft_update
 from rdr.population import make_strategy
 from rdr.regularizer import distinguishability
@@ -46,6 +46,10 @@ class SepCEMParams:
     elitism: bool = False
     antithetic: bool = True
 
+    def checks(self) -> dict[str, Check]:
+        return {"sigma_init": positive(self.sigma_init), "damp": at_least(self.damp, 0),
+                "damp_limit": at_least(self.damp_limit, 0), "damp_tau": within(self.damp_tau, 0, 1)}
+
 
 @dataclass
 class SepCMAESParams:
@@ -55,11 +59,21 @@ class SepCMAESParams:
     step_size_init: float = 1.0
     antithetic: bool = True
 
+    def checks(self) -> dict[str, Check]:
+        return {"sigma_init": positive(self.sigma_init), "step_size_init": positive(self.step_size_init)}
+
 
 @dataclass
 class CEMRLConfig(AlgoConfig):
     default_actors: int = 10  # the population size
     n_grad: int | None = None  # individuals moved by gradient steps each generation; None = half
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        """Also the strategy's settings, `es` in each subclass (es.sigma_init, ...)."""
+        n_grad = Check(self.n_grad is None or 1 <= self.n_grad <= n_actors,
+                       f"must lie in [1, {n_actors}] (n_actors), or null")
+        strategy = {f"es.{key}": check for key, check in self.es.checks().items()}
+        return {**super().checks(n_actors), "n_grad": n_grad, **strategy}
 
 
 @dataclass
@@ -148,8 +162,6 @@ class CEMRL(Agent):
                  seed: int) -> None:
         super().__init__(spec, cfg, n_actors, beta, device, seed)
         self.n_grad = n_actors // 2 if cfg.n_grad is None else cfg.n_grad
-        if not 1 <= self.n_grad <= n_actors:
-            raise ValueError(f"algo.n_grad={cfg.n_grad}: must lie in [1, n_actors={n_actors}]")
         self.population = ActorEnsemble(n_actors, spec.obs_dim, spec.act_dim, cfg.hidden, self.max_action)
         self.population.to(device).requires_grad_(False)
         self.mean_actor = ActorEnsemble(1, spec.obs_dim, spec.act_dim, cfg.hidden, self.max_action)

@@ -17,7 +17,7 @@ from torch import Tensor
 
 from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, one_of, positive
 
 # When |sum_k w_k| is below this fraction of sum_k |w_k| (in particular 0/0: all q_k equal under poly or relu
 # with bias 0), the weighted mean is undefined or pure rounding: use the plain mean instead.
@@ -57,11 +57,12 @@ class GD3Config(AlgoConfig):
     noise_samples: int = 50  # K
     importance_sampling: bool = False  # the reference's --imps, default off
 
-    def __post_init__(self) -> None:  # runs when the composed config becomes this object, before any run
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(f"algo.activation={self.activation!r}: choose one of {sorted(ACTIVATIONS)}")
-        if self.noise_samples < 1:
-            raise ValueError(f"algo.noise_samples={self.noise_samples}: must be >= 1")
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        """act_beta, act_alpha and root > 0: the reference's values are; at act_beta <= 0 poly weighs the
+        maximum infinitely or the operator leans the other way. bias: any finite number."""
+        return {**super().checks(n_actors), "activation": one_of(self.activation, ACTIVATIONS),
+                "act_beta": positive(self.act_beta), "act_alpha": positive(self.act_alpha),
+                "root": positive(self.root), "noise_samples": positive(self.noise_samples)}
 
 
 def activated_mean(q: Tensor, weights: Tensor, inverse_pdf: Tensor | None = None) -> Tensor:

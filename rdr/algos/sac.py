@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from rdr.algos.base import ActorCritic, EnvSpec
 from rdr.buffer import Batch
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, positive
 from rdr.nets import GaussianActorEnsemble, adam
 
 
@@ -28,6 +28,11 @@ class SACConfig(AlgoConfig):
     autotune: bool = True
     log_std_min: float = -5.0
     log_std_max: float = 2.0
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        log_std = Check(self.log_std_max > self.log_std_min, f"must be above algo.log_std_min={self.log_std_min}")
+        return {**super().checks(n_actors), "alpha_lr": positive(self.alpha_lr),
+                "init_alpha": positive(self.init_alpha), "log_std_max": log_std}  # log_std_min: its pair
 
 
 class SAC(ActorCritic):

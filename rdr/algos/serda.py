@@ -23,7 +23,7 @@ from rdr.algos.darc import DARC
 from rdr.algos.gd3 import GD3
 from rdr.algos.tddr import TDDR
 from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, one_of
 from rdr.selective import SelectiveSampler, SelectiveSettings
 
 BASES: dict[str, type[ActorCritic]] = {"darc": DARC, "gd3": GD3, "tddr": TDDR}
@@ -40,12 +40,23 @@ class SERDAConfig(SelectiveSettings, AlgoConfig):
     # nu there. base_params, the user's, win over them.
     base_task_params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
-    def __post_init__(self) -> None:  # runs when the composed config becomes this object, before any run
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        """SER-DA's keys, and the values set for its base (in base_params, else in base_task_params.<base>),
+        checked by the base's own hook."""
+        checks = {**super().checks(n_actors), **self.selective_checks(), "base": one_of(self.base, BASES)}
         if self.base not in BASES:
-            raise ValueError(f"algo.base={self.base!r}: SER-DA wraps one of {sorted(BASES)}")
-        if not 0.0 <= self.rho <= 1.0:
-            raise ValueError(f"algo.rho={self.rho}: must lie in [0, 1]")
-        base_config(self)  # unknown or mistyped base_params fail here
+            return checks
+        try:
+            base = base_config(self)
+        except ValueError as err:
+            return {**checks, "base_params": Check(False, str(err))}
+        task = self.base_task_params.get(self.base, {})
+        for key, check in base.checks(n_actors).items():  # the other keys are SER-DA's own, or the base's defaults
+            if key in self.base_params:
+                checks[f"base_params.{key}"] = check
+            elif key in task:
+                checks[f"base_task_params.{self.base}.{key}"] = check
+        return checks
 
 
 def base_config(cfg: SERDAConfig) -> AlgoConfig:
@@ -57,8 +68,9 @@ def base_config(cfg: SERDAConfig) -> AlgoConfig:
     try:
         merged = OmegaConf.merge(OmegaConf.structured(schema), {**shared, "name": cfg.base}, task, cfg.base_params)
     except Exception as err:
-        raise ValueError(f"algo.base_params or algo.base_task_params.{cfg.base} do not fit "
-                         f"algo.base={cfg.base}: {err}") from None
+        first = str(err).splitlines()[0]  # OmegaConf's further lines repeat the key and the schema
+        raise ValueError(f"must fit algo.base={cfg.base}'s config (over algo.base_task_params.{cfg.base}): "
+                         f"{first}") from None
     return OmegaConf.to_object(merged)
 
 

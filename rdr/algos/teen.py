@@ -28,7 +28,7 @@ from torch.nn import functional as F
 
 from rdr.algos.base import ActorCritic, EnvSpec
 from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, at_least, one_of, positive
 from rdr.nets import CriticEnsemble, EnsembleMLP, adam
 
 VARIANTS = ("full", "no_disc")
@@ -42,6 +42,10 @@ class TEENConfig(AlgoConfig):
     alpha: float = 0.05  # bonus weight; the spec's value for the navigation tasks (0.2 for locomotion)
     disc_lr: float = 1e-3
 
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        return {**super().checks(n_actors), "teen_variant": one_of(self.teen_variant, VARIANTS),
+                "alpha": at_least(self.alpha, 0), "disc_lr": positive(self.disc_lr)}
+
 
 class TEEN(ActorCritic):
     name = "teen"
@@ -53,8 +57,6 @@ class TEEN(ActorCritic):
 
     def __init__(self, spec: EnvSpec, cfg: TEENConfig, n_actors: int, beta: float, device: torch.device,
                  seed: int) -> None:
-        if cfg.teen_variant not in VARIANTS:
-            raise ValueError(f"algo.teen_variant={cfg.teen_variant!r}: choose one of {VARIANTS}")
         super().__init__(spec, cfg, n_actors, beta, device, seed)
         n = n_actors
         # A twin critic per member: critic h * N + k is head h of member k, trained on minibatch k. The
