@@ -331,3 +331,18 @@ def test_actor_counts(name, n, ok):
     logs = agent.update(filled_buffer())
     assert torch.isfinite(logs["critic_loss"])
     assert agent.act(np.zeros(3, dtype=np.float32), explore=True).shape == (2,)
+
+
+def all_subclasses(cls: type) -> list[type]:
+    return [sub for direct in cls.__subclasses__() for sub in (direct, *all_subclasses(direct))]
+
+
+def test_the_base_builds_every_agent_and_checks_no_config():
+    """One construction contract: Agent.__init__ is the only constructor (a base adds its parts in `build`, a
+    method its own in `setup`), and no config class checks its values when it is made: rdr.validation does,
+    through each config's `checks` hook, before any directory exists (tests/test_algo_checks.py)."""
+    agents = all_subclasses(base.Agent)
+    assert {"ActorCritic", "CEMRL", "GradientLearner", "SERDA", "TEEN"} <= {cls.__name__ for cls in agents}
+    assert [cls.__name__ for cls in agents if "__init__" in vars(cls)] == []
+    configs = {cls for agent in REGISTRY.values() for cls in agent.config_class.__mro__}
+    assert [cls.__name__ for cls in configs if "__post_init__" in vars(cls)] == []

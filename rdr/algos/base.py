@@ -58,9 +58,20 @@ class Agent(ABC):
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, n_actors: int, beta: float, device: torch.device,
                  seed: int) -> None:
+        """The one constructor of every agent; a shared base builds its parts in `build`, a method adds its own
+        in `setup`, in that order (which fixes the order of the random draws that initialise them)."""
         self.spec, self.cfg, self.n_actors, self.beta, self.device = spec, cfg, n_actors, beta, device
+        self.seed = seed
         self.max_action = torch.as_tensor(spec.max_action, dtype=torch.float32, device=device)
         self.rng = np.random.default_rng(seed)  # exploration noise; torch's global RNG drives the rest
+        self.build()
+        self.setup()
+
+    def build(self) -> None:
+        """The parts a shared base (ActorCritic) gives all its methods: networks, targets, optimisers."""
+
+    def setup(self) -> None:
+        """The attributes one method adds, after the base's parts exist. The config passed validation."""
 
     @classmethod
     def accepted_actors(cls) -> str:
@@ -112,9 +123,8 @@ class ActorCritic(Agent):
     uses_actor_target: ClassVar[bool] = True
     compilable = True
 
-    def __init__(self, spec: EnvSpec, cfg: AlgoConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
+    def build(self) -> None:
+        spec, cfg, n_actors, device = self.spec, self.cfg, self.n_actors, self.device
         self.n_critics = n_actors if self.paired else 2
         self.n_batches = n_actors if self.paired else 1
         self.actors = self.build_actors().to(device)

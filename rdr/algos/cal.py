@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from rdr.algos.base import ActorCritic, EnvSpec
+from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch
 from rdr.config import AlgoConfig, Check, within
 from rdr.nets import EnsembleLinear
@@ -64,13 +64,11 @@ class CAL(ActorCritic):
     paired = True  # one critic per actor
     uses_actor_target = False
 
-    def __init__(self, spec: EnvSpec, cfg: CALConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
+    def setup(self) -> None:
         # One minibatch shared by every critic and actor (actor i still scored by critic i).
         self.n_batches = 1
-        self.actor_batch = torch.zeros(n_actors, dtype=torch.long, device=device)
-        if cfg.orthogonal_init:
+        self.actor_batch = torch.zeros(self.n_actors, dtype=torch.long, device=self.device)
+        if self.cfg.orthogonal_init:
             orthogonal_init_(self.actors)
             orthogonal_init_(self.critics)
             self.critic_target.load_state_dict(self.critics.state_dict())

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from rdr.algos.base import ActorCritic, EnvSpec
+from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch
 from rdr.config import AlgoConfig
 from rdr.nets import ActorEnsemble, CriticEnsemble
@@ -75,9 +75,7 @@ class CCEP(ActorCritic):
     min_actors = 2
     max_actors = None
 
-    def __init__(self, spec: EnvSpec, cfg: CCEPConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
+    def setup(self) -> None:
         self.head_sign = torch.tensor([[1.0], [-1.0]], device=self.device)  # Q2 = -head2 (reference)
         self.context = 0
 

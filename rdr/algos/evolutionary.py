@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from rdr.algos.base import ActorCritic, Agent, EnvSpec
+from rdr.algos.base import ActorCritic, Agent
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.config import AlgoConfig, Check, at_least, positive, within
 from rdr.nets import ActorEnsemble, adam, soft_update
@@ -106,10 +106,9 @@ class GradientLearner(ActorCritic):
     loaded in turn. Targets, critic loss and actor loss are the base's (TD3); RDR compares the loaded
     actor with the rest of the population."""
 
-    def __init__(self, spec: EnvSpec, cfg: CEMRLConfig, beta: float, device: torch.device, seed: int,
-                 population: ActorEnsemble) -> None:
-        super().__init__(spec, cfg, 1, beta, device, seed)
-        self.population = population
+    population: ActorEnsemble  # the population whose members it trains in turn: CEMRL's, set by CEMRL
+
+    def setup(self) -> None:
         self.slot = 0
 
     def load(self, slot: int) -> None:
@@ -158,15 +157,15 @@ class CEMRL(Agent):
     min_actors = 2
     max_actors = None
 
-    def __init__(self, spec: EnvSpec, cfg: CEMRLConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
+    def setup(self) -> None:
+        spec, cfg, n_actors, device, seed = self.spec, self.cfg, self.n_actors, self.device, self.seed
         self.n_grad = n_actors // 2 if cfg.n_grad is None else cfg.n_grad
         self.population = ActorEnsemble(n_actors, spec.obs_dim, spec.act_dim, cfg.hidden, self.max_action)
         self.population.to(device).requires_grad_(False)
         self.mean_actor = ActorEnsemble(1, spec.obs_dim, spec.act_dim, cfg.hidden, self.max_action)
         self.mean_actor.to(device).requires_grad_(False)
-        self.learner = GradientLearner(spec, cfg, beta, device, seed, self.population)
+        self.learner = GradientLearner(spec, cfg, 1, self.beta, device, seed)
+        self.learner.population = self.population
         init = parameter_vectors(self.population)[0]  # the mean starts at one freshly initialised actor
         self.es = make_strategy(self.strategy, init.numel(), init.cpu().double().numpy(), pop_size=n_actors,
                                 seed=seed, **asdict(cfg.es))

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from rdr.algos.base import ActorCritic, EnvSpec
+from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch
 from rdr.config import AlgoConfig, Check, positive
 from rdr.nets import GaussianActorEnsemble, adam
@@ -41,14 +41,12 @@ class SAC(ActorCritic):
     config_class = SACConfig
     uses_actor_target = False
 
-    def __init__(self, spec: EnvSpec, cfg: SACConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
-        self.log_alpha = torch.tensor(float(np.log(cfg.init_alpha)), device=device, requires_grad=True)
-        self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr)
+    def setup(self) -> None:
+        self.log_alpha = torch.tensor(float(np.log(self.cfg.init_alpha)), device=self.device, requires_grad=True)
+        self.alpha_opt = adam([self.log_alpha], self.cfg.alpha_lr)
         # -dim(A) for log pi measured in the squashed space [-1, 1]^A (GaussianActorEnsemble.sample), so the
         # target does not depend on the task's action bound (docs/fidelity.md, "SAC").
-        self.target_entropy = -float(spec.act_dim)
+        self.target_entropy = -float(self.spec.act_dim)
 
     def build_actors(self) -> nn.Module:
         c = self.cfg

@@ -18,7 +18,7 @@ import torch
 from omegaconf import OmegaConf
 from torch import Tensor
 
-from rdr.algos.base import ActorCritic, Agent, EnvSpec
+from rdr.algos.base import ActorCritic, Agent
 from rdr.algos.darc import DARC
 from rdr.algos.gd3 import GD3
 from rdr.algos.tddr import TDDR
@@ -90,11 +90,10 @@ class SERDA(Agent):
     min_actors = 2
     max_actors = None
 
-    def __init__(self, spec: EnvSpec, cfg: SERDAConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
-        self.base = BASES[cfg.base](spec, base_config(cfg), n_actors, beta, device, seed)
-        self.sampler = SelectiveSampler(cfg, n_actors, self.max_action, device)
+    def setup(self) -> None:
+        self.base = BASES[self.cfg.base](self.spec, base_config(self.cfg), self.n_actors, self.beta, self.device,
+                                         self.seed)
+        self.sampler = SelectiveSampler(self.cfg, self.n_actors, self.max_action, self.device)
 
     def behaviour(self, obs: Tensor) -> Tensor:
         """Every actor's behaviour policy mu_i(s) + N(0, (expl_noise A_max)^2), clipped: [N, B, A]."""

@@ -26,7 +26,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from rdr.algos.base import ActorCritic, EnvSpec
+from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.config import AlgoConfig, Check, at_least, one_of, positive
 from rdr.nets import CriticEnsemble, EnsembleMLP, adam
@@ -55,10 +55,8 @@ class TEEN(ActorCritic):
     max_actors = None
     paired = True  # member k = actor k + its critics + minibatch k
 
-    def __init__(self, spec: EnvSpec, cfg: TEENConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
-        n = n_actors
+    def setup(self) -> None:
+        spec, cfg, n, device = self.spec, self.cfg, self.n_actors, self.device
         # A twin critic per member: critic h * N + k is head h of member k, trained on minibatch k. The
         # paired layout of the base builds one critic per member, so the critics are rebuilt here.
         self.n_critics = 2 * n
