@@ -4,40 +4,29 @@ Two normalisations, per task:
 - ``minmax``: (R - min) / (max - min) over every completed run of the figure (the paper's grid for
   Tables I and II, every run of the sweep otherwise), so scores lie in [0, 1], comparable within one
   figure only.
-- ``optimal``: (R - min) / (R* - min) with R* the task's optimal return (analysis/data/optimal_returns.csv),
+- ``optimal``: (R - min) / (R* - min) with R* the task's optimal return (rdr/envs/references.py),
   so 1 means optimal and the optimality gap is the gap to it; a task without R* keeps min-max, and the
   caption says which tasks did.
 """
 
 from __future__ import annotations
 
-import io
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cache
-from importlib import resources
 
 import numpy as np
-import pandas as pd
 
 from analysis.cells import ALIASES, group_runs, label_value
 from analysis.grids import TableSpec, env_label
 from analysis.runs import Run, RunSet
 from analysis.tables import build_table
+from rdr.envs.references import optimal_returns
 
 NORMALISATIONS = ("minmax", "optimal")
 
 
 class ScoreError(ValueError):
     """The runs give no score set (no completed run, an unknown baseline, ...)."""
-
-
-@cache
-def optimal_returns() -> dict[str, float]:
-    """Each task's optimal return, where one is known: {env name: R*} (the CSV also names its source)."""
-    text = resources.files("analysis").joinpath("data/optimal_returns.csv").read_text()
-    frame = pd.read_csv(io.StringIO(text))
-    return dict(zip(frame["env"], frame["optimal_return"].astype(float), strict=True))
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ from test_analysis_helpers import write_run
 
 from analysis.aggregate import interval_estimates, pair_aggregates, performance_profiles
 from analysis.cli import main
-from analysis.scores import ScoreSet, optimal_returns
+from analysis.scores import ScoreSet
+from rdr.envs.references import optimal_returns
 
 A = {"t1": np.array([0.1, 0.9, 0.4]), "t2": np.array([0.0, 0.6, 0.8])}
 B = {"t1": np.array([0.2, 0.3, 0.3]), "t2": np.array([0.5, 1.2, 0.1])}

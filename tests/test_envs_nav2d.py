@@ -6,6 +6,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from rdr.envs import agent_position, make_env, validate_env
+from rdr.envs.references import REFERENCE_RETURNS
 
 V1, V2 = "RDR/Nav2D-v1", "RDR/Nav2D-v2"
 
@@ -282,4 +283,5 @@ def test_the_v1_optimum_is_three_diagonal_steps():
     np.testing.assert_allclose(plan.actions, [[0.1, 0.1], [0.1, 0.1], [0.05, 0.05]], atol=1e-12)
     assert plan.value == pytest.approx(expected, abs=1e-12) and plan.terminated
     assert plan.replayed == pytest.approx(expected, abs=1e-12)  # the real env gives the plan that return
+    assert REFERENCE_RETURNS["nav2d_v1"].optimum.value == round(plan.replayed, 4)  # the tasks' table holds it
     assert distance_bound((0.0, 0.0), (0.25, 0.25)) == pytest.approx(-0.2 * np.sqrt(2), abs=1e-12)
