@@ -1,20 +1,26 @@
-"""Independent reference computations for the tests: one member of an ensemble as a plain MLP."""
+"""What the tests share, defined once: composed configs and runs, small agents and the data they train on, and
+independent reference computations (one member of an ensemble as a plain MLP). tests/synthetic_runs.py holds
+the analysis tests' synthetic run directories."""
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import io
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 import rdr.hydra_config
+from rdr.algos import Agent, EnvSpec, agent_class
+from rdr.buffer import Batch, ReplayBuffer
 from rdr.config import AlgoConfig, Config
 from rdr.nets import EnsembleMLP
 from rdr.validation import ConfigError, validate
@@ -85,6 +91,91 @@ def refused(algo: AlgoConfig, n_actors: int | None = None, beta: float = 0.0, **
     return str(err.value)
 
 
+# ----- small agents and their data --------------------------------------------------------------------------
+CPU = torch.device("cpu")
+B = 4  # the unit tests' minibatch size
+SPEC = EnvSpec(obs_dim=3, act_dim=2, max_action=np.array([1.0, 0.5], dtype=np.float32))  # bounds per dimension
+NAV_SPEC = EnvSpec(obs_dim=2, act_dim=2, max_action=np.full(2, 0.1, dtype=np.float32))  # 2DNav's shapes
+
+
+def make(name: str, n_actors: int = 2, beta: float = 0.0, seed: int = 0, spec: EnvSpec = SPEC,
+         **overrides) -> Agent:
+    """Algorithm `name` for `spec` with 8-unit networks and minibatches of B (`overrides`: other config values),
+    its networks drawn after torch.manual_seed(seed)."""
+    cls = agent_class(name)
+    cfg = cls.config_class(name=name, **{"hidden": [8], "batch_size": B, **overrides})
+    torch.manual_seed(seed)
+    return cls(spec, cfg, n_actors, beta, CPU, seed)
+
+
+def random_batch(k: int, b: int = B, seed: int = 1, spec: EnvSpec = SPEC, terminal: int = 0) -> Batch:
+    """k minibatches of b random transitions for `spec`, actions uniform within its bounds and transition
+    `terminal` of each minibatch terminal, drawn from a generator seeded `seed`."""
+    g = torch.Generator().manual_seed(seed)
+    not_done = torch.ones(k, b)
+    not_done[:, terminal] = 0.0
+    bound = torch.as_tensor(spec.max_action)
+    return Batch(obs=torch.randn(k, b, spec.obs_dim, generator=g),
+                 act=(torch.rand(k, b, spec.act_dim, generator=g) * 2 - 1) * bound,
+                 rew=torch.randn(k, b, generator=g), next_obs=torch.randn(k, b, spec.obs_dim, generator=g),
+                 not_done=not_done)
+
+
+def filled_buffer(n: int = 64, seed: int = 2, spec: EnvSpec = SPEC,
+                  capacity: int | None = None) -> ReplayBuffer:
+    """A buffer of `capacity` slots (n by default) holding n random transitions for `spec`: actions uniform within
+    its bounds, about one in ten terminal."""
+    rng = np.random.default_rng(seed)
+    buffer = ReplayBuffer(spec.obs_dim, spec.act_dim, capacity or n, CPU)
+    for _ in range(n):
+        buffer.add(rng.normal(size=spec.obs_dim), rng.uniform(-1, 1, spec.act_dim) * spec.max_action, rng.normal(),
+                   rng.normal(size=spec.obs_dim), bool(rng.random() < 0.1))
+    return buffer
+
+
+def jitter(*modules) -> None:
+    """Move target nets away from their online copies, so that using the wrong one shows."""
+    with torch.no_grad():
+        for module in modules:
+            for p in module.parameters():
+                p.add_(0.2 * torch.randn_like(p))
+
+
+def roundtrip(state: dict) -> dict:
+    """torch.save then torch.load(weights_only=True), the checkpoint path of the loop."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    return torch.load(buffer, weights_only=True)
+
+
+def drive(agent, env, buffer: ReplayBuffer, steps: int, start_steps: int = 0) -> list[np.ndarray]:
+    """The loop's call order (rdr/train.py): act, step, store, update past start_steps, episode end.
+    Starts from a reset; returns the actions taken."""
+    obs, _ = env.reset()
+    actions, ret = [], 0.0
+    for _ in range(steps):
+        action = env.action_space.sample() if buffer.size < start_steps else agent.act(obs, explore=True)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        buffer.add(obs, action, reward, next_obs, terminated)
+        actions.append(np.asarray(action))
+        ret += float(reward)
+        if buffer.size > start_steps:
+            agent.update(buffer)
+        if terminated or truncated:
+            agent.on_episode_end(ret)
+            obs, ret = env.reset()[0], 0.0
+        else:
+            obs = next_obs
+    return actions
+
+
+def explode(*args, **kwargs):
+    """Stands in for the regulariser where a test asserts that it is never called."""
+    raise AssertionError("the regulariser was called")
+
+
+# ----- reference computations ---------------------------------------------------------------------------------
 def member_forward(net: EnsembleMLP, m: int, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Member m of `net` on x [B, in], evaluated layer by layer with plain matmuls."""
     h = x

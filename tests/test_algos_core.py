@@ -1,11 +1,12 @@
 """TD3, SAC and DARC: critic targets and losses recomputed by hand on tiny batches with fixed weights."""
 
+import functools
 import math
 
 import numpy as np
 import pytest
 import torch
-from helpers import actor_action, launch_run, member_forward, q_value, refused
+from helpers import SPEC, actor_action, filled_buffer, launch_run, make, member_forward, q_value, random_batch, refused
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 import rdr.algos.base as base
@@ -14,36 +15,15 @@ from rdr.buffer import Batch, ReplayBuffer
 from rdr.envs import make_env
 from rdr.nets import GaussianActorEnsemble
 
-SPEC = EnvSpec(obs_dim=3, act_dim=2, max_action=np.array([1.0, 0.5], dtype=np.float32))
-MAX_A = torch.tensor([1.0, 0.5])
-
-
-def make(name: str, n_actors: int, beta: float = 0.0, **overrides):
-    cls = REGISTRY[name]
-    cfg = cls.config_class(name=name, hidden=[5], batch_size=4, gamma=0.9, **overrides)
-    torch.manual_seed(0)
-    return cls(SPEC, cfg, n_actors, beta, torch.device("cpu"), seed=0)
-
-
-def random_batch(k: int, b: int, seed: int = 1) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    return Batch(obs=torch.randn(k, b, 3, generator=g), act=torch.rand(k, b, 2, generator=g) - 0.5,
-                 rew=torch.randn(k, b, generator=g), next_obs=torch.randn(k, b, 3, generator=g),
-                 not_done=torch.tensor([[1.0, 0.0, 1.0, 1.0]]).expand(k, b).clone())
+MAX_A = torch.as_tensor(SPEC.max_action)
+make = functools.partial(make, hidden=[5], gamma=0.9)  # the hand computations' networks
+random_batch = functools.partial(random_batch, terminal=1)  # the hand computations read transition 1 as terminal
 
 
 def fixed_noise(agent, k: int, b: int):
     noise = (torch.rand(k * b, 2, generator=torch.Generator().manual_seed(7)) - 0.5) * 0.4
     agent.smoothing_noise = lambda like: noise
     return noise.reshape(k, b, 2)
-
-
-def filled_buffer(n: int = 64) -> ReplayBuffer:
-    buf = ReplayBuffer(3, 2, n, torch.device("cpu"))
-    rng = np.random.default_rng(0)
-    for _ in range(n):
-        buf.add(rng.normal(size=3), rng.uniform(-0.5, 0.5, 2), rng.normal(), rng.normal(size=3), False)
-    return buf
 
 
 # ----- TD3 -------------------------------------------------------------------------------------------

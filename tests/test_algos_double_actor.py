@@ -18,13 +18,27 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value, refused
+from helpers import (
+    CPU,
+    SMOKE,
+    SPEC,
+    B,
+    actor_action,
+    compose_config,
+    filled_buffer,
+    jitter,
+    launch_run,
+    make,
+    member_forward,
+    q_value,
+    random_batch,
+    refused,
+)
 from omegaconf import OmegaConf
 
 import rdr.algos.base
 import rdr.lifecycle
 from rdr.algos import agent_class
-from rdr.algos.base import EnvSpec
 from rdr.algos.cal import CALReference
 from rdr.algos.darc import DARC
 from rdr.algos.gd3 import ACTIVATIONS, GD3, GD3Config, activated_mean
@@ -34,30 +48,12 @@ from rdr.buffer import Batch, ReplayBuffer
 from rdr.selective import SelectiveSampler, SelectiveSettings, histogram, js_divergence
 
 ROOT = Path(__file__).resolve().parents[1]
-CPU = torch.device("cpu")
-MAX = torch.tensor([1.0, 0.5])
-SPEC = EnvSpec(obs_dim=3, act_dim=2, max_action=MAX.numpy())
-B = 4
+MAX = torch.as_tensor(SPEC.max_action)
 PAIRED = ["gd3", "tddr", "serda"]
 ALL = ["gd3", "tddr", "serda", "cal"]
 
 
 # ----- helpers ---------------------------------------------------------------------------------------------
-def make(name: str, n_actors: int = 2, beta: float = 0.0, seed: int = 0, **overrides):
-    cls = agent_class(name)
-    cfg = cls.config_class(name=name, hidden=[8], batch_size=B, **overrides)
-    torch.manual_seed(seed)
-    return cls(SPEC, cfg, n_actors, beta, CPU, seed)
-
-
-def jitter(*modules) -> None:
-    """Move target nets away from their online copies, so that using the wrong one shows."""
-    with torch.no_grad():
-        for module in modules:
-            for p in module.parameters():
-                p.add_(0.2 * torch.randn_like(p))
-
-
 def phi(actors, i: int, s: torch.Tensor) -> torch.Tensor:
     with torch.no_grad():
         return member_forward(actors.net, i, s)[1]
@@ -70,23 +66,6 @@ def q(critics, m: int, s: torch.Tensor, a: torch.Tensor) -> float:
 
 def clip(x: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
     return torch.max(torch.min(x, bound), -bound)
-
-
-def random_batch(k: int, seed: int = 1) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    not_done = torch.ones(k, B)
-    not_done[:, 0] = 0.0  # one terminal transition per minibatch
-    return Batch(obs=torch.randn(k, B, 3, generator=g), act=(torch.rand(k, B, 2, generator=g) * 2 - 1) * MAX,
-                 rew=torch.randn(k, B, generator=g), next_obs=torch.randn(k, B, 3, generator=g), not_done=not_done)
-
-
-def filled_buffer(n: int = 64, seed: int = 2) -> ReplayBuffer:
-    rng = np.random.default_rng(seed)
-    buffer = ReplayBuffer(3, 2, n, CPU)
-    for _ in range(n):
-        buffer.add(rng.normal(size=3), rng.uniform(-1, 1, 2) * MAX.numpy(), rng.normal(), rng.normal(size=3),
-                   bool(rng.random() < 0.1))
-    return buffer
 
 
 class FixedReplay:

@@ -7,7 +7,6 @@ shares no code path with rdr.nets or the algorithms; gradients by hand are autog
 from __future__ import annotations
 
 import copy
-import io
 import math
 from pathlib import Path
 
@@ -15,91 +14,48 @@ import numpy as np
 import pytest
 import torch
 from helpers import (
+    CPU,
+    NAV_SPEC,
     SMOKE,
     actor_action,
     assert_states_equal,
     compose_config,
+    drive,
+    explode,
+    jitter,
     launch_run,
+    make,
     member_forward,
     q_value,
+    random_batch,
     refused,
+    roundtrip,
     train_columns,
 )
 from omegaconf import OmegaConf
 
 import rdr.algos.base
-from rdr.algos import EnvSpec, agent_class
+from rdr.algos import agent_class
 from rdr.algos.ccep import CCEP, CCEPConfig
 from rdr.algos.teen import TEEN, TEENConfig
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.envs import make_env
 
-SPEC = EnvSpec(obs_dim=2, act_dim=2, max_action=np.full(2, 0.1, dtype=np.float32))
-MAX_A, GAMMA = 0.1, 0.99
-CPU = torch.device("cpu")
+MAX_A, GAMMA = float(NAV_SPEC.max_action[0]), 0.99
 
 
 # ----- helpers ------------------------------------------------------------------------------------------
-def jitter(*modules) -> None:
-    """Move target nets away from their online copies, so that using the wrong one shows."""
-    with torch.no_grad():
-        for module in modules:
-            for p in module.parameters():
-                p.add_(0.2 * torch.randn_like(p))
-
-
-def random_batch(k: int, b: int, gen: torch.Generator) -> Batch:
-    def r(*shape):
-        return torch.randn(*shape, generator=gen)
-
-    not_done = torch.ones(k, b)
-    not_done[:, 1] = 0.0  # one terminal transition per minibatch
-    return Batch(obs=r(k, b, 2), act=r(k, b, 2).clamp(-1, 1) * MAX_A, rew=r(k, b), next_obs=r(k, b, 2),
-                 not_done=not_done)
-
-
 def keep_gradients(agent, monkeypatch) -> None:
     """Turn the actor's optimiser step into a no-op, so the gradients it was given can be read."""
     monkeypatch.setattr(agent.actor_opt, "step", lambda: None)
 
 
-def roundtrip(state: dict) -> dict:
-    """torch.save then torch.load(weights_only=True), the checkpoint path of the loop."""
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    buffer.seek(0)
-    return torch.load(buffer, weights_only=True)
-
-
-def drive(agent, env, buffer: ReplayBuffer, steps: int, start_steps: int = 0) -> list[np.ndarray]:
-    """The loop's call order (rdr/train.py): act, step, store, update past start_steps, episode end.
-    Starts from a reset; returns the actions taken."""
-    obs, _ = env.reset()
-    actions, ret = [], 0.0
-    for _ in range(steps):
-        action = env.action_space.sample() if buffer.size < start_steps else agent.act(obs, explore=True)
-        next_obs, reward, terminated, truncated, _ = env.step(action)
-        buffer.add(obs, action, reward, next_obs, terminated)
-        actions.append(np.asarray(action))
-        ret += float(reward)
-        if buffer.size > start_steps:
-            agent.update(buffer)
-        if terminated or truncated:
-            agent.on_episode_end(ret)
-            obs, ret = env.reset()[0], 0.0
-        else:
-            obs = next_obs
-    return actions
-
-
 def ccep(n: int = 5, beta: float = 0.0, **cfg) -> CCEP:
-    torch.manual_seed(0)
-    return CCEP(SPEC, CCEPConfig(name="ccep", hidden=[8], batch_size=4, **cfg), n, beta, CPU, seed=0)
+    return make("ccep", n, beta, spec=NAV_SPEC, **cfg)
 
 
 def teen(n: int = 3, beta: float = 0.0, **cfg) -> TEEN:
-    torch.manual_seed(0)
-    return TEEN(SPEC, TEENConfig(name="teen", hidden=[8], batch_size=4, **cfg), n, beta, CPU, seed=0)
+    return make("teen", n, beta, spec=NAV_SPEC, **cfg)
 
 
 # ----- CCEP ----------------------------------------------------------------------------------------------
@@ -115,7 +71,7 @@ def with_context(obs: torch.Tensor, k: int, n: int) -> torch.Tensor:
 def test_ccep_critic_target_uses_next_context_and_negated_head(monkeypatch) -> None:
     agent = ccep()
     jitter(agent.actor_target, agent.critic_target)
-    batch = random_batch(1, 4, torch.Generator().manual_seed(1))
+    batch = random_batch(1, seed=1, spec=NAV_SPEC, terminal=1)
     contexts = torch.tensor([0, 3, 1, 4])
     noise = torch.tensor([[0.01, -0.02], [0.03, 0.0], [-0.05, 0.05], [0.02, 0.01]])
     monkeypatch.setattr(agent, "next_contexts", lambda b: contexts)
@@ -132,7 +88,7 @@ def test_ccep_critic_target_uses_next_context_and_negated_head(monkeypatch) -> N
 
 def test_ccep_critic_loss_by_hand() -> None:
     agent = ccep()
-    batch = random_batch(1, 4, torch.Generator().manual_seed(2))
+    batch = random_batch(1, seed=2, spec=NAV_SPEC, terminal=1)
     y = torch.randn(1, 4)
     with torch.no_grad():
         q1, q2 = ccep_q(agent.critics, batch.obs[0], batch.act[0])
@@ -145,7 +101,7 @@ def test_ccep_actor_loss_and_gradient_by_hand(n: int, monkeypatch) -> None:
     """(1/N) sum_k [-mean style_{k mod 5}(Q1, Q2)(s, pi(s, e_k)) + beta sum_{j!=k} <phi_k, sg phi_j>]."""
     beta = 0.5
     agent = ccep(n, beta)
-    batch = random_batch(1, 4, torch.Generator().manual_seed(3))
+    batch = random_batch(1, seed=3, spec=NAV_SPEC, terminal=1)
     keep_gradients(agent, monkeypatch)
     logs = agent.update_actors(batch)
 
@@ -174,10 +130,10 @@ def test_ccep_weighs_rdr_against_one_contexts_policy_loss_by_beta() -> None:
     w_o grad L_o,k + w_r grad L_k; both gradients by hand, then w_o = 1/N and w_r / w_o = beta."""
     n, beta, k = 5, 0.3, 2
     agent = ccep(n, beta)
-    batch = random_batch(1, 4, torch.Generator().manual_seed(3))
+    batch = random_batch(1, seed=3, spec=NAV_SPEC, terminal=1)
     obs, net = batch.obs[0], agent.actors.net.net
     first = net.hidden[0].weight  # [1, obs_dim + N, hidden]; row obs_dim + k multiplies context k's one-hot
-    row = SPEC.obs_dim + k
+    row = NAV_SPEC.obs_dim + k
     loss, _ = agent.actor_objective(batch)
     total = torch.autograd.grad(loss, first)[0][0, row]
 
@@ -248,7 +204,7 @@ def test_teen_critic_target_by_hand(variant: str, monkeypatch) -> None:
     n, alpha = 3, 0.5
     agent = teen(n, teen_variant=variant, alpha=alpha)
     jitter(agent.actor_target, agent.critic_target)
-    batch = random_batch(n, 4, torch.Generator().manual_seed(4))
+    batch = random_batch(n, seed=4, spec=NAV_SPEC, terminal=1)
     noise = 0.02 * torch.randn(n, 4, 2, generator=torch.Generator().manual_seed(5))
     monkeypatch.setattr(agent, "smoothing_noise", lambda like: noise)
     if variant == "full":
@@ -277,7 +233,7 @@ def test_teen_bonus_is_never_positive_and_ends_at_a_terminal_transition() -> Non
     n, alpha = 3, 0.5
     agent = teen(n, alpha=alpha)
     jitter(agent.actor_target, agent.critic_target)
-    batch = random_batch(n, 4, torch.Generator().manual_seed(4))
+    batch = random_batch(n, seed=4, spec=NAV_SPEC, terminal=1)
     head = agent.discriminator.head
     with torch.no_grad():
         head.weight.zero_()
@@ -303,7 +259,7 @@ def test_teen_bonus_is_never_positive_and_ends_at_a_terminal_transition() -> Non
 def test_teen_twin_critics_train_on_their_members_batch() -> None:
     n = 3
     agent = teen(n)
-    batch = random_batch(n, 4, torch.Generator().manual_seed(6))
+    batch = random_batch(n, seed=6, spec=NAV_SPEC, terminal=1)
     y = torch.randn(n, 4)
     expected = 0.0
     with torch.no_grad():
@@ -317,7 +273,7 @@ def test_teen_actor_loss_and_gradient_by_hand(monkeypatch) -> None:
     """sum_k -mean Q_k1(s_k, pi_k(s_k)) + beta sum_k sum_{j!=k} mean <phi_k(s_k), sg phi_j(s_k)>."""
     n, beta = 3, 0.5
     agent = teen(n, beta)
-    batch = random_batch(n, 4, torch.Generator().manual_seed(7))
+    batch = random_batch(n, seed=7, spec=NAV_SPEC, terminal=1)
     keep_gradients(agent, monkeypatch)
     logs = agent.update_actors(batch)
 
@@ -385,31 +341,27 @@ def test_teen_rejects_an_unknown_variant() -> None:
 
 
 # ----- both: RDR gating, state -------------------------------------------------------------------------
-def explode(*args, **kwargs):
-    raise AssertionError("the regulariser was called")
-
-
-@pytest.mark.parametrize("make", [ccep, teen], ids=["ccep", "teen"])
-def test_beta_zero_never_calls_the_regulariser(make, monkeypatch) -> None:
+@pytest.mark.parametrize("build", [ccep, teen], ids=["ccep", "teen"])
+def test_beta_zero_never_calls_the_regulariser(build, monkeypatch) -> None:
     monkeypatch.setattr(rdr.algos.base, "distinguishability", explode)
     env = make_env("RDR/Nav2D-v1", 0, max_episode_steps=5)
-    drive(make(beta=0.0), env, ReplayBuffer(2, 2, 100, CPU), 12, start_steps=4)
+    drive(build(beta=0.0), env, ReplayBuffer(2, 2, 100, CPU), 12, start_steps=4)
     with pytest.raises(AssertionError, match="regulariser"):  # the patch is where the agents call it
-        drive(make(beta=0.1), env, ReplayBuffer(2, 2, 100, CPU), 12, start_steps=4)
+        drive(build(beta=0.1), env, ReplayBuffer(2, 2, 100, CPU), 12, start_steps=4)
 
 
-@pytest.mark.parametrize("make", [ccep, lambda **kw: teen(teen_variant="full", **kw),
+@pytest.mark.parametrize("build", [ccep, lambda **kw: teen(teen_variant="full", **kw),
                                   lambda **kw: teen(teen_variant="no_disc", **kw)],
                          ids=["ccep", "teen", "teen_no_disc"])
-def test_state_dict_round_trip_continues_identically(make) -> None:
+def test_state_dict_round_trip_continues_identically(build) -> None:
     env = make_env("RDR/Nav2D-v1", 0, max_episode_steps=5)
-    agent, buffer = make(beta=0.1), ReplayBuffer(2, 2, 100, CPU)
+    agent, buffer = build(beta=0.1), ReplayBuffer(2, 2, 100, CPU)
     drive(agent, env, buffer, 15, start_steps=5)  # stops at an episode boundary, as checkpoints do
     saved, saved_buffer, torch_rng = roundtrip(agent.state_dict()), copy.deepcopy(buffer), torch.get_rng_state()
     first = drive(agent, env, buffer, 12)
 
     torch.manual_seed(123)
-    other = make(beta=0.1)
+    other = build(beta=0.1)
     other.rng = np.random.default_rng(99)
     other.load_state_dict(saved)
     torch.set_rng_state(torch_rng)

@@ -13,21 +13,28 @@ import numpy as np
 import pytest
 import torch
 from helpers import (
+    CPU,
+    NAV_SPEC,
     SMOKE,
     actor_action,
     assert_states_equal,
     compose_config,
+    drive,
+    explode,
+    filled_buffer,
+    jitter,
     launch_run,
+    make,
     member_forward,
     q_value,
     refused,
+    roundtrip,
     train_columns,
 )
 from omegaconf import OmegaConf
-from test_algos_ensemble import drive, explode, jitter, roundtrip
 
 import rdr.algos.evolutionary as evolutionary
-from rdr.algos import EnvSpec, agent_class
+from rdr.algos import agent_class
 from rdr.algos.evolutionary import CEMRL, CEPG, CMAES, CEPGConfig, CMAESConfig, load_vectors, parameter_vectors
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.envs import make_env
@@ -37,26 +44,13 @@ from rdr.records import RunDirectory
 from rdr.train import Trainer
 from rdr.validation import validate
 
-SPEC = EnvSpec(obs_dim=2, act_dim=2, max_action=np.full(2, 0.1, dtype=np.float32))
-MAX_A, GAMMA = 0.1, 0.99
-CPU = torch.device("cpu")
+MAX_A, GAMMA = float(NAV_SPEC.max_action[0]), 0.99
 AGENTS = {"cmaes": (CMAES, CMAESConfig), "cepg": (CEPG, CEPGConfig)}
 
 
 # ----- helpers ------------------------------------------------------------------------------------------
-def make(name: str = "cepg", n: int = 4, beta: float = 0.0, seed: int = 0, **cfg) -> CEMRL:
-    cls, config_class = AGENTS[name]
-    torch.manual_seed(seed)
-    return cls(SPEC, config_class(name=name, hidden=[8], batch_size=4, **cfg), n, beta, CPU, seed=seed)
-
-
-def filled_buffer(size: int = 40) -> ReplayBuffer:
-    gen = torch.Generator().manual_seed(0)
-    buffer = ReplayBuffer(2, 2, 100, CPU)
-    for _ in range(size):
-        obs, nxt = torch.randn(2, generator=gen).numpy(), torch.randn(2, generator=gen).numpy()
-        buffer.add(obs, 0.1 * torch.rand(2, generator=gen).numpy(), float(torch.randn(1, generator=gen)), nxt, False)
-    return buffer
+def cem(name: str = "cepg", n: int = 4, beta: float = 0.0, seed: int = 0, **cfg) -> CEMRL:
+    return make(name, n, beta, seed, spec=NAV_SPEC, **cfg)
 
 
 def run_generation(agent: CEMRL, buffer: ReplayBuffer, episode_steps: int = 3) -> None:
@@ -85,7 +79,7 @@ def test_parameter_vectors_are_per_member_flattenings_and_load_back() -> None:
 
 @pytest.mark.parametrize(("name", "strategy"), [("cmaes", SepCMAES), ("cepg", SepCEM)])
 def test_one_implementation_two_strategies(name: str, strategy: type) -> None:
-    agent = make(name)
+    agent = cem(name)
     assert type(agent).__mro__[1] is CEMRL and isinstance(agent.es, strategy)
     # the population is the strategy's first sample, the evaluation actor its mean (a fresh actor)
     init = parameter_vectors(agent.mean_actor)[0].double().numpy()
@@ -98,7 +92,7 @@ def test_one_implementation_two_strategies(name: str, strategy: type) -> None:
 
 # ----- the gradient actors ------------------------------------------------------------------------------
 def test_critic_target_uses_the_loaded_individuals_target(monkeypatch) -> None:
-    agent = make()
+    agent = cem()
     learner = agent.learner
     jitter(learner.critic_target)
     learner.load(1)
@@ -120,7 +114,7 @@ def test_critic_target_uses_the_loaded_individuals_target(monkeypatch) -> None:
 def test_gradient_actor_loss_and_rdr_against_the_population_by_hand(monkeypatch) -> None:
     """-mean Q1(s, pi_i(s)) + beta mean_b <phi_i(s_b), sum_{k != i} sg phi_k(s_b)>, k over the population."""
     beta, slot = 0.5, 1
-    agent = make(beta=beta)
+    agent = cem(beta=beta)
     learner = agent.learner
     learner.load(slot)
     with torch.no_grad():  # individual 0 already moved: its current parameters are what RDR must see
@@ -144,8 +138,8 @@ def test_gradient_actor_loss_and_rdr_against_the_population_by_hand(monkeypatch)
 
 
 def test_a_generation_moves_the_first_n_grad_and_tells_what_was_evaluated(monkeypatch) -> None:
-    agent = make(beta=0.1)
-    buffer = filled_buffer()
+    agent = cem(beta=0.1)
+    buffer = filled_buffer(40, seed=0, spec=NAV_SPEC, capacity=100)
     asked, told = [], []
     ask, tell = agent.es.ask, agent.es.tell
     monkeypatch.setattr(agent.es, "ask", lambda *a: asked.append(ask(*a)) or asked[-1])
@@ -216,24 +210,24 @@ def test_step_accounting_in_the_training_loop(tmp_path: Path, monkeypatch) -> No
 @pytest.mark.parametrize("name", ["cmaes", "cepg"])
 def test_beta_zero_never_calls_the_regulariser(name: str, monkeypatch) -> None:
     monkeypatch.setattr(evolutionary, "distinguishability", explode)
-    buffer = filled_buffer()
-    agent = make(name, beta=0.0)
+    buffer = filled_buffer(40, seed=0, spec=NAV_SPEC, capacity=100)
+    agent = cem(name, beta=0.0)
     for _ in range(2):
         run_generation(agent, buffer)
     assert agent.logs["actor_loss"].isfinite() and "rdr_loss" not in agent.logs
     with pytest.raises(AssertionError, match="regulariser"):  # the patch is where the agent calls it
-        run_generation(make(name, beta=0.1), buffer)  # its end runs generation 1's gradient phase
+        run_generation(cem(name, beta=0.1), buffer)  # its end runs generation 1's gradient phase
 
 
 @pytest.mark.parametrize("name", ["cmaes", "cepg"])
 def test_state_dict_round_trip_continues_identically(name: str) -> None:
     env = make_env("RDR/Nav2D-v1", 0, max_episode_steps=5)
-    agent, buffer = make(name, beta=0.1), ReplayBuffer(2, 2, 200, CPU)
+    agent, buffer = cem(name, beta=0.1), ReplayBuffer(2, 2, 200, CPU)
     drive(agent, env, buffer, 30)  # generation 0 and half of generation 1 (4 episodes of 5 steps each)
     saved, saved_buffer, torch_rng = roundtrip(agent.state_dict()), copy.deepcopy(buffer), torch.get_rng_state()
     first = drive(agent, env, buffer, 25)  # crosses the end of generation 1: tell, ask, gradient phase
 
-    other = make(name, beta=0.1, seed=7)
+    other = cem(name, beta=0.1, seed=7)
     other.load_state_dict(saved)
     torch.set_rng_state(torch_rng)
     second = drive(other, env, saved_buffer, 25)

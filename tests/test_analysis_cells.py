@@ -1,7 +1,7 @@
 """Cells keyed on the whole identity: grouping by any key, keys added so nothing is pooled, bad keys."""
 
 import pytest
-from test_analysis_helpers import write_run
+from synthetic_runs import write_run
 
 from analysis.cells import MixedCellError, UnknownKeyError, flat_identity, group_runs, varying_keys
 from analysis.cli import main

@@ -6,7 +6,7 @@ import sys
 
 import pandas as pd
 import pytest
-from test_analysis_helpers import seed_values, write_run
+from synthetic_runs import seed_values, write_run
 
 from analysis.cli import main
 

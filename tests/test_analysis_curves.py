@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pandas as pd
 import pytest
-from test_analysis_helpers import STEPS, write_run
+from synthetic_runs import STEPS, write_run
 
 from analysis.curves import build_curves, curves_figure, seed_band
 from analysis.runs import load_runs

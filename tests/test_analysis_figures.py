@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from test_analysis_helpers import STEPS, curve, write_run
+from synthetic_runs import STEPS, curve, write_run
 
 from analysis.figures import actor_count, diversity_curves, learning_curves, save_figure
 from analysis.grids import ACTOR_COUNT_FIGURE, CURVE_FIGURES, GridMismatchError

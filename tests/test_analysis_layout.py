@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_analysis_helpers import write_run
+from synthetic_runs import write_run
 
 from analysis import figures
 from analysis.aggregate import interval_estimates, pair_aggregates, performance_profiles

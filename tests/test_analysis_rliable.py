@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy import stats as scipy_stats
-from test_analysis_helpers import write_run
+from synthetic_runs import write_run
 
 from analysis.aggregate import interval_estimates, pair_aggregates, performance_profiles
 from analysis.cli import main

@@ -4,7 +4,7 @@ import json
 import os
 
 import pytest
-from test_analysis_helpers import BUDGET, curve, write_run
+from synthetic_runs import BUDGET, curve, write_run
 
 from analysis.runs import NoRunsError, load_runs, recompute_final_return
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 from scipy import stats as scipy_stats
-from test_analysis_helpers import write_run
+from synthetic_runs import write_run
 
 from analysis.aggregate import aggregate_table
 from analysis.grids import TABLES

@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from test_analysis_helpers import seed_values, write_run
+from synthetic_runs import seed_values, write_run
 
 from analysis.grids import TABLES, GridMismatchError
 from analysis.runs import load_runs

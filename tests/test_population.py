@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import io
 import math
 
 import numpy as np
 import pytest
 import torch
+from helpers import roundtrip
 
 from rdr.population import PopulationStrategy, SepCEM, SepCMAES, log_rank_weights, make_strategy
 
@@ -19,14 +19,6 @@ W2 = math.log(1.5) / (math.log(3.0) + math.log(1.5))  # 0.2695773...
 def sphere_fitness(x: np.ndarray) -> np.ndarray:
     """-||x - 3||^2 per row, maximised at x = 3."""
     return -np.sum((x - 3.0) ** 2, axis=1)
-
-
-def roundtrip(state: dict) -> dict:
-    """torch.save then torch.load(weights_only=True): the checkpoint path the trainer uses."""
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    buffer.seek(0)
-    return torch.load(buffer, weights_only=True)
 
 
 # --------------------------------------------------------------------------- weights

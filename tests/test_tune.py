@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
+from helpers import ROOT
 from optuna.trial import TrialState
 
 from analysis import cli as analysis_cli
@@ -23,7 +24,6 @@ from rdr.tune import study as studies
 from rdr.tune.__main__ import main as tune_main
 from rdr.tune.score import REFERENCES, normalised_return
 from rdr.tune.space import Param, SpecError, parse_param, parse_space, split_top_level
-from tests.helpers import ROOT
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 

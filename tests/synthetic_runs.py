@@ -1,6 +1,6 @@
 """Synthetic run directories in the layout training writes, with numbers the tests know.
 
-Imported by the other tests/test_analysis_*.py modules (pytest puts tests/ on sys.path); holds no tests.
+Imported by the tests/test_analysis_*.py modules (pytest puts tests/ on sys.path); no tests here.
 """
 
 from __future__ import annotations
