@@ -9,9 +9,9 @@ script (the same configs, installed as the package rdr_conf).
 import os
 
 # Read by OpenMP once, when torch loads, so it must be set before the import. Threads that finish a parallel
-# region sleep instead of spinning: with threads > 1 on a machine that runs anything else, the spinning made
-# updates 28x slower (docs/performance.md). Launcher workers inherit it. A user's own OMP_WAIT_POLICY or
-# GOMP_SPINCOUNT (which libgomp prefers over the policy) is left alone.
+# region sleep instead of spinning: with threads > 1 on a machine that runs anything else, spinning threads take
+# the cores the others need (docs/performance.md measures it). Launcher workers inherit it. A user's own
+# OMP_WAIT_POLICY or GOMP_SPINCOUNT (which libgomp prefers over the policy) is left alone.
 if not {"OMP_WAIT_POLICY", "GOMP_SPINCOUNT"} & set(os.environ):
     os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
 # Read by cuBLAS when CUDA starts: reproducible CUDA matmuls (rdr/devices.py; docs/reliability.md, GPU).

@@ -171,9 +171,8 @@ def cpu_count() -> int:
 
 
 def default_threads() -> int:
-    """Torch threads of a run that does not set `threads`: 2, or 1 on a one-core allocation. Measured on a
-    quiet 2-core machine, 2 threads ran a TD3 update 1.57x and a 4-run serial sweep 1.25x faster than 1;
-    under load the OpenMP setting of launch.py keeps them from being slower (docs/performance.md).
-    Parallel launchers set 1 per job instead."""
+    """Torch threads of a run that does not set `threads`: 2, or 1 on a one-core allocation. Two threads run an
+    update and a serial sweep faster than one, and the OpenMP setting of rdr/cli.py keeps them from being slower
+    under load (docs/performance.md, threads). Parallel launchers set 1 per job instead."""
     return min(2, cpu_count())
 

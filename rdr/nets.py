@@ -86,8 +86,8 @@ class CriticEnsemble(nn.Module):
 
 def adam(params, lr: float) -> torch.optim.Adam:
     """The optimiser of every network: Adam with torch's fused kernel (one kernel per parameter tensor, CPU
-    and CUDA). 3.3x faster than the default for-loop Adam on a TD3 step (docs/performance.md); it rounds
-    differently in the last bits, and is deterministic."""
+    and CUDA), faster than the default for-loop Adam (docs/performance.md, levers); it rounds differently in
+    the last bits, and is deterministic."""
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 

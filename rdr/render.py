@@ -96,7 +96,7 @@ class Episode:
 class MujocoCamera:
     """Frames of `size` pixels from MuJoCo's offscreen renderer. Locomotion: the camera follows the agent,
     which would otherwise run out of view; a navigation goal the model does not draw (AntNav's) gets a
-    green disc. Shadows and reflections are off: software OpenGL renders about 3x faster without them."""
+    green disc. Shadows and reflections are off: they take most of software OpenGL's time (docs/behaviour.md)."""
 
     def __init__(self, env: gym.Env, size: int) -> None:
         self.env, self.base = env, env.unwrapped

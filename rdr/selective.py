@@ -1,5 +1,6 @@
-"""Selective replay for SER-DA (Xu et al., IEEE TNNLS 2025), as ../shared/specs reconstructs it: no code
-or full text is public, so every rule and number here is a reconstruction, not the paper's.
+"""Selective replay for SER-DA (Xu et al., IEEE TNNLS 2025), as the project reconstructs it from the abstract
+(docs/algorithms-double-actor.md, "SER-DA"): no code or full text is public, so every rule and number here is
+a reconstruction, not the paper's.
 
 Replay states are clustered with mini-batch K-means (standardised states, refit every `refit_every` env
 steps on a random subsample, warm-started from the previous centroids); each new transition takes its

@@ -65,7 +65,9 @@ def check_numbers(cfg: Config) -> None:
     """Every float of the whole config is finite (inf and nan pass every comparison check below, or
     fail it with a misleading message), and every seed (`seed`, `env.kwargs.task_seed`, any `*_seed`)
     lies in numpy's seed range."""
-    for key, value in flatten(dataclasses.asdict(cfg), index_lists=True).items():  # = to_container, 600x faster
+    # asdict gives the tree OmegaConf's to_container gives, without OmegaConf's cost per node (a sweep checks
+    # every job this way)
+    for key, value in flatten(dataclasses.asdict(cfg), index_lists=True).items():
         if isinstance(value, float):
             _require(math.isfinite(value), f"{key}={value}: must be a finite number")
         if is_seed_key(key) and value is not None:

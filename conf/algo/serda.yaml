@@ -1,5 +1,5 @@
 # SER-DA (Xu et al., IEEE TNNLS 2025): two-stage selective replay over a double-actor base method.
-# A RECONSTRUCTION (no public code or full text; ../shared/specs section 6): K-means clusters of replay states,
+# A RECONSTRUCTION (no public code or full text; docs/algorithms-double-actor.md): K-means clusters of replay states,
 # per-actor JS divergence of stored vs behaviour actions, p_c ~ n_c exp(-JS / T), half of each batch uniform.
 # Base: algo.base=darc|gd3|tddr; the base's own values go in algo.base_params, e.g. '+algo.base_params.nu=0.15'.
 # Each base keeps its per-task values (conf/algo_env/<base>_<env>.yaml, e.g. DARC's nu 0.15 on Hopper): they

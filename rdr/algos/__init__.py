@@ -1,7 +1,10 @@
 """The algorithm registry: config name -> Agent class (which also names its config schema).
 
 Every module in this package is imported, and each concrete Agent subclass with a `name` registers
-itself, so adding an algorithm is adding one module and one conf/algo/NAME.yaml.
+itself, so adding an algorithm is adding one module and one conf/algo/NAME.yaml. The module holds the
+method's config (a dataclass over AlgoConfig whose `checks` hook gives each key it adds a check) and its Agent
+subclass, which overrides the hooks its paper changes and adds its own attributes in `setup` (Agent.__init__
+builds every agent). tests/test_algo_checks.py then asks for a bad value of each new key.
 """
 
 from __future__ import annotations

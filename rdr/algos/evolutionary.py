@@ -211,7 +211,7 @@ class CEMRL(Agent):
         actor steps (the reference's ratio: one critic and n_grad actor updates per collected step).
         prev_steps >= n_actors >= n_grad: every rollout has at least one step. Returns the mean losses."""
         critic_steps, actor_steps = self.prev_steps // self.n_grad, self.prev_steps
-        # Running sums, not per-step lists: keeping every step's scalar grew the process by ~0.2 MB per step.
+        # Running sums, not per-step lists: a list of every step's loss tensors grows with the generation.
         critic_sum, actor_sums = torch.zeros((), device=self.device), {}
         for slot in range(self.n_grad):
             self.learner.load(slot)

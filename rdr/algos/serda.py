@@ -1,6 +1,6 @@
 """SER-DA (Xu, Chen, Wen, Fu, Wang, IEEE TNNLS 2025): two-stage selective experience replay over a paired
-double-actor method. No code or full text is public: this is the reconstruction of ../shared/specs
-(section 6), with every parameter unverified.
+double-actor method. No code or full text is public: this is the project's reconstruction from the abstract,
+with every parameter unverified (docs/algorithms-double-actor.md, "SER-DA").
 
 Composition: SER-DA holds a base agent (DARC by default; GD3 or TDDR) and changes one thing, which
 minibatch each pair trains on. Stage i (pair i: actor i and critic i) draws its minibatch with
