@@ -7,12 +7,36 @@ puts them in Hydra's ConfigStore and registers the resolvers the run-directory t
 
 from __future__ import annotations
 
-import copy
 import os
+from collections.abc import Collection
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from omegaconf import MISSING
+
+
+class Check(NamedTuple):
+    """One key's check: whether its value is allowed, and what is (a refusal reads `algo.KEY=VALUE: allowed`)."""
+
+    ok: bool
+    allowed: str
+
+
+def positive(value: float) -> Check:
+    return Check(value > 0, "must be positive")
+
+
+def at_least(value: float, low: float) -> Check:
+    return Check(value >= low, f"must be >= {low}")
+
+
+def within(value: float, low: float, high: float, low_open: bool = False) -> Check:
+    above = low < value if low_open else low <= value
+    return Check(above and value <= high, f"must lie in {'(' if low_open else '['}{low}, {high}]")
+
+
+def one_of(value: str, choices: Collection[str]) -> Check:
+    return Check(value in choices, f"choose one of {sorted(choices)}")
 
 
 @dataclass
@@ -32,6 +56,21 @@ class AlgoConfig:
     expl_noise: float = 0.1  # std of the exploration noise, in units of the action bound
     policy_noise: float = 0.2  # target policy smoothing noise std, in units of the action bound
     noise_clip: float = 0.5  # clip of the smoothing noise, in units of the action bound
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        """The check of each of this config's keys (below `algo.`, dotted for nested settings: es.sigma_init),
+        for a run with `n_actors` actors. A method's config returns {**super().checks(n_actors), ...} with one
+        entry per key it adds; rdr.validation applies them all before any directory exists, and constructors
+        assume they passed. Keys typed bool need none (the schema checks their type), and every number is finite
+        by then (rdr.validation checks every float of the config first). `name` and `default_actors` are the
+        registry's (rdr.validation.check_algo)."""
+        return {"hidden": Check(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
+                                "needs at least one positive layer width"),
+                "actor_lr": positive(self.actor_lr), "critic_lr": positive(self.critic_lr),
+                "gamma": within(self.gamma, 0, 1, low_open=True), "tau": within(self.tau, 0, 1, low_open=True),
+                "batch_size": positive(self.batch_size), "buffer_size": positive(self.buffer_size),
+                "policy_freq": positive(self.policy_freq), "expl_noise": at_least(self.expl_noise, 0),
+                "policy_noise": at_least(self.policy_noise, 0), "noise_clip": at_least(self.noise_clip, 0)}
 
 
 @dataclass
@@ -112,30 +151,6 @@ class Config:
     logger: LoggerConfig = field(default_factory=LoggerConfig)  # tracking backends besides the CSV files
 
 
-# Keys (dotted paths) that change how a run executes but not what it computes; two configs that differ only
-# here are the same experiment, so a rerun with another device, thread count or checkpoint cadence resumes
-# instead of being refused. Exact resume makes the checkpoint cadence invisible in the results; the log
-# cadence changes only which rows train.csv holds (docs/fidelity.md). conf/config.yaml's
-# override_dirname.exclude_keys lists them all, so none adds a run-path segment (a test checks).
-RUNTIME_KEYS = ("device", "threads", "progress", "run_root", "keep_checkpoint", "trajectory_starts",
-                "trajectory_every", "budget.checkpoint_every", "budget.log_every", "jobs_per_gpu", "retry",
-                "logger")
-
-
-def without_runtime_keys(tree: dict) -> dict:
-    """A copy of a nested config container without the RUNTIME_KEYS (a run's identity). Also applied to the
-    identity an older run stored, which may still hold keys made runtime-only since."""
-    tree = copy.deepcopy(tree)
-    for key in RUNTIME_KEYS:
-        *parents, leaf = key.split(".")
-        node = tree
-        for parent in parents:
-            node = node.get(parent) if isinstance(node, dict) else None
-        if isinstance(node, dict):
-            node.pop(leaf, None)
-    return tree
-
-
 def actor_count(n_actors: int | None, default_actors: int) -> int:
     return default_actors if n_actors is None else n_actors
 
@@ -156,9 +171,8 @@ def cpu_count() -> int:
 
 
 def default_threads() -> int:
-    """Torch threads of a run that does not set `threads`: 2, or 1 on a one-core allocation. Measured on a
-    quiet 2-core machine, 2 threads ran a TD3 update 1.57x and a 4-run serial sweep 1.25x faster than 1;
-    under load the OpenMP setting of launch.py keeps them from being slower (docs/performance.md).
-    Parallel launchers set 1 per job instead."""
+    """Torch threads of a run that does not set `threads`: 2, or 1 on a one-core allocation. Two threads run an
+    update and a serial sweep faster than one, and the OpenMP setting of rdr/cli.py keeps them from being slower
+    under load (docs/performance.md, threads). Parallel launchers set 1 per job instead."""
     return min(2, cpu_count())
 

@@ -1,11 +1,12 @@
 """TD3, SAC and DARC: critic targets and losses recomputed by hand on tiny batches with fixed weights."""
 
+import functools
 import math
 
 import numpy as np
 import pytest
 import torch
-from helpers import actor_action, launch_run, member_forward, q_value
+from helpers import SPEC, actor_action, filled_buffer, launch_run, make, member_forward, q_value, random_batch, refused
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 import rdr.algos.base as base
@@ -14,36 +15,15 @@ from rdr.buffer import Batch, ReplayBuffer
 from rdr.envs import make_env
 from rdr.nets import GaussianActorEnsemble
 
-SPEC = EnvSpec(obs_dim=3, act_dim=2, max_action=np.array([1.0, 0.5], dtype=np.float32))
-MAX_A = torch.tensor([1.0, 0.5])
-
-
-def make(name: str, n_actors: int, beta: float = 0.0, **overrides):
-    cls = REGISTRY[name]
-    cfg = cls.config_class(name=name, hidden=[5], batch_size=4, gamma=0.9, **overrides)
-    torch.manual_seed(0)
-    return cls(SPEC, cfg, n_actors, beta, torch.device("cpu"), seed=0)
-
-
-def random_batch(k: int, b: int, seed: int = 1) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    return Batch(obs=torch.randn(k, b, 3, generator=g), act=torch.rand(k, b, 2, generator=g) - 0.5,
-                 rew=torch.randn(k, b, generator=g), next_obs=torch.randn(k, b, 3, generator=g),
-                 not_done=torch.tensor([[1.0, 0.0, 1.0, 1.0]]).expand(k, b).clone())
+MAX_A = torch.as_tensor(SPEC.max_action)
+make = functools.partial(make, hidden=[5], gamma=0.9)  # the hand computations' networks
+random_batch = functools.partial(random_batch, terminal=1)  # the hand computations read transition 1 as terminal
 
 
 def fixed_noise(agent, k: int, b: int):
     noise = (torch.rand(k * b, 2, generator=torch.Generator().manual_seed(7)) - 0.5) * 0.4
     agent.smoothing_noise = lambda like: noise
     return noise.reshape(k, b, 2)
-
-
-def filled_buffer(n: int = 64) -> ReplayBuffer:
-    buf = ReplayBuffer(3, 2, n, torch.device("cpu"))
-    rng = np.random.default_rng(0)
-    for _ in range(n):
-        buf.add(rng.normal(size=3), rng.uniform(-0.5, 0.5, 2), rng.normal(), rng.normal(size=3), False)
-    return buf
 
 
 # ----- TD3 -------------------------------------------------------------------------------------------
@@ -325,10 +305,24 @@ def test_same_seed_same_updates_bit_for_bit():
                                                ("darc", 15, True), ("darc", 25, True)])
 def test_actor_counts(name, n, ok):
     if not ok:
-        with pytest.raises(ValueError, match=f"n_actors={n}"):
-            make(name, n)
+        assert f"n_actors={n}: {name} takes" in refused(REGISTRY[name].config_class(name=name), n_actors=n)
         return
     agent = make(name, n)
     logs = agent.update(filled_buffer())
     assert torch.isfinite(logs["critic_loss"])
     assert agent.act(np.zeros(3, dtype=np.float32), explore=True).shape == (2,)
+
+
+def all_subclasses(cls: type) -> list[type]:
+    return [sub for direct in cls.__subclasses__() for sub in (direct, *all_subclasses(direct))]
+
+
+def test_the_base_builds_every_agent_and_checks_no_config():
+    """One construction contract: Agent.__init__ is the only constructor (a base adds its parts in `build`, a
+    method its own in `setup`), and no config class checks its values when it is made: rdr.validation does,
+    through each config's `checks` hook, before any directory exists (tests/test_algo_checks.py)."""
+    agents = all_subclasses(base.Agent)
+    assert {"ActorCritic", "CEMRL", "GradientLearner", "SERDA", "TEEN"} <= {cls.__name__ for cls in agents}
+    assert [cls.__name__ for cls in agents if "__init__" in vars(cls)] == []
+    configs = {cls for agent in REGISTRY.values() for cls in agent.config_class.__mro__}
+    assert [cls.__name__ for cls in configs if "__post_init__" in vars(cls)] == []

@@ -18,13 +18,27 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import SMOKE, actor_action, compose_config, launch_run, member_forward, q_value
+from helpers import (
+    CPU,
+    SMOKE,
+    SPEC,
+    B,
+    actor_action,
+    compose_config,
+    filled_buffer,
+    jitter,
+    launch_run,
+    make,
+    member_forward,
+    q_value,
+    random_batch,
+    refused,
+)
 from omegaconf import OmegaConf
 
 import rdr.algos.base
-import rdr.train
+import rdr.lifecycle
 from rdr.algos import agent_class
-from rdr.algos.base import EnvSpec
 from rdr.algos.cal import CALReference
 from rdr.algos.darc import DARC
 from rdr.algos.gd3 import ACTIVATIONS, GD3, GD3Config, activated_mean
@@ -34,30 +48,12 @@ from rdr.buffer import Batch, ReplayBuffer
 from rdr.selective import SelectiveSampler, SelectiveSettings, histogram, js_divergence
 
 ROOT = Path(__file__).resolve().parents[1]
-CPU = torch.device("cpu")
-MAX = torch.tensor([1.0, 0.5])
-SPEC = EnvSpec(obs_dim=3, act_dim=2, max_action=MAX.numpy())
-B = 4
+MAX = torch.as_tensor(SPEC.max_action)
 PAIRED = ["gd3", "tddr", "serda"]
 ALL = ["gd3", "tddr", "serda", "cal"]
 
 
 # ----- helpers ---------------------------------------------------------------------------------------------
-def make(name: str, n_actors: int = 2, beta: float = 0.0, seed: int = 0, **overrides):
-    cls = agent_class(name)
-    cfg = cls.config_class(name=name, hidden=[8], batch_size=B, **overrides)
-    torch.manual_seed(seed)
-    return cls(SPEC, cfg, n_actors, beta, CPU, seed)
-
-
-def jitter(*modules) -> None:
-    """Move target nets away from their online copies, so that using the wrong one shows."""
-    with torch.no_grad():
-        for module in modules:
-            for p in module.parameters():
-                p.add_(0.2 * torch.randn_like(p))
-
-
 def phi(actors, i: int, s: torch.Tensor) -> torch.Tensor:
     with torch.no_grad():
         return member_forward(actors.net, i, s)[1]
@@ -70,23 +66,6 @@ def q(critics, m: int, s: torch.Tensor, a: torch.Tensor) -> float:
 
 def clip(x: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
     return torch.max(torch.min(x, bound), -bound)
-
-
-def random_batch(k: int, seed: int = 1) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    not_done = torch.ones(k, B)
-    not_done[:, 0] = 0.0  # one terminal transition per minibatch
-    return Batch(obs=torch.randn(k, B, 3, generator=g), act=(torch.rand(k, B, 2, generator=g) * 2 - 1) * MAX,
-                 rew=torch.randn(k, B, generator=g), next_obs=torch.randn(k, B, 3, generator=g), not_done=not_done)
-
-
-def filled_buffer(n: int = 64, seed: int = 2) -> ReplayBuffer:
-    rng = np.random.default_rng(seed)
-    buffer = ReplayBuffer(3, 2, n, CPU)
-    for _ in range(n):
-        buffer.add(rng.normal(size=3), rng.uniform(-1, 1, 2) * MAX.numpy(), rng.normal(), rng.normal(size=3),
-                   bool(rng.random() < 0.1))
-    return buffer
 
 
 class FixedReplay:
@@ -170,8 +149,8 @@ def test_gd3_operator_limits():
 
 
 def test_gd3_rejects_an_unknown_activation():
-    with pytest.raises(ValueError, match="activation"):
-        GD3Config(name="gd3", activation="softmax")  # the reference's default, which HEAD GD3.py cannot run
+    # softmax: the reference's default, which HEAD GD3.py cannot run
+    assert "algo.activation='softmax': choose one of" in refused(GD3Config(name="gd3", activation="softmax"))
 
 
 # ----- TDDR ------------------------------------------------------------------------------------------------
@@ -465,9 +444,10 @@ def test_serda_bases_and_their_params():
     agent = make("serda", base="gd3", base_params={"activation": "exponential", "act_beta": 0.5})
     assert isinstance(agent.base, GD3) and agent.base.cfg.activation == "exponential"
     assert agent.base.cfg.hidden == [8] and agent.base.cfg.batch_size == B  # shared values pass through
-    for bad in ({"base": "cal"}, {"base_params": {"nu": "high"}}, {"base_params": {"bogus": 1}}, {"rho": 1.5}):
-        with pytest.raises(ValueError):
-            SERDAConfig(name="serda", **bad)
+    for bad, says in (({"base": "cal"}, "algo.base='cal'"), ({"base_params": {"nu": "high"}}, "algo.base_params="),
+                      ({"base_params": {"bogus": 1}}, "Key 'bogus' not in 'DARCConfig'"),
+                      ({"rho": 1.5}, "algo.rho=1.5")):
+        assert says in refused(SERDAConfig(name="serda", **bad))
 
 
 @pytest.mark.parametrize(("env", "nu"), [("hopper", 0.15), ("humanoid", 0.05), ("nav2d_v1", 0.1)])
@@ -484,7 +464,7 @@ def test_serda_over_another_base_does_not_get_darcs_values():
     cfg = composed("algo=serda", "algo.base=gd3", "env=hopper")
     base = base_config(cfg.algo)
     assert isinstance(base, GD3Config) and not hasattr(base, "nu")
-    with pytest.raises(ValueError, match="base_params"):  # DARC's key given to GD3 is still refused
+    with pytest.raises(ValueError, match="must fit algo.base=gd3's config"):  # DARC's key given to GD3 is refused
         base_config(composed("algo=serda", "algo.base=gd3", "env=hopper", "+algo.base_params.nu=0.15").algo)
 
 
@@ -620,8 +600,8 @@ def test_config_composes(name, expected):
 def test_serda_config_takes_a_base_and_its_params():
     cfg = composed("algo=serda", "algo.base=gd3", "+algo.base_params.activation=tanh")
     assert cfg.algo.base_params == {"activation": "tanh"}
-    with pytest.raises(ValueError, match="algo.base"):
-        composed("algo=serda", "algo.base=cal")
+    bad_base = composed("algo=serda", "algo.base=cal").algo
+    assert "algo.base='cal': choose one of ['darc', 'gd3', 'tddr']" in refused(bad_base)
 
 
 @pytest.mark.parametrize("overrides", [
@@ -679,6 +659,6 @@ LEARNING = ["budget.total_steps=6000", "budget.start_steps=1000", "budget.eval_e
                                        ["algo=cal"]], ids=lambda o: o[0])
 def test_learns_2dnav_v1(tmp_path, overrides):
     cfg = composed(*overrides, "env=nav2d_v1", f"run_root={tmp_path}", "progress=false", *LEARNING)
-    final = rdr.train.run(cfg, tmp_path / "run")
+    final = rdr.lifecycle.run(cfg, tmp_path / "run")
     print(f"{overrides}: final return {final:.1f}")
     assert final > -500  # an untrained actor scores about -2000 over its 1000 steps (uniform random: -1246)

@@ -13,17 +13,17 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
+from helpers import ROOT
 from optuna.trial import TrialState
 
 from analysis import cli as analysis_cli
 from analysis.runs import load_runs
 from analysis.tune import history_figure
-from rdr.train import StopRun
+from rdr.lifecycle import StopRun
 from rdr.tune import study as studies
 from rdr.tune.__main__ import main as tune_main
 from rdr.tune.score import REFERENCES, normalised_return
 from rdr.tune.space import Param, SpecError, parse_param, parse_space, split_top_level
-from tests.helpers import ROOT
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -49,6 +49,7 @@ def test_specs_parse_into_their_distributions():
     ("algo.hidden=cat:[64,64]", "two or more distinct"),
     ("seed=int:0:3", "cannot be searched"),
     ("budget=cat:smoke,demo", "cannot be searched"),
+    ("retry=cat:diverged,restart", "cannot be searched"),  # runtime-only: both values would share a directory
 ])
 def test_bad_specs_name_the_spec_and_what_is_allowed(spec, says):
     with pytest.raises(SpecError) as err:

@@ -27,9 +27,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from rdr.algos.base import ActorCritic, Agent, EnvSpec
+from rdr.algos.base import ActorCritic, Agent
 from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, at_least, positive, within
 from rdr.nets import ActorEnsemble, adam, soft_update
 from rdr.population import make_strategy
 from rdr.regularizer import distinguishability
@@ -46,6 +46,10 @@ class SepCEMParams:
     elitism: bool = False
     antithetic: bool = True
 
+    def checks(self) -> dict[str, Check]:
+        return {"sigma_init": positive(self.sigma_init), "damp": at_least(self.damp, 0),
+                "damp_limit": at_least(self.damp_limit, 0), "damp_tau": within(self.damp_tau, 0, 1)}
+
 
 @dataclass
 class SepCMAESParams:
@@ -55,11 +59,21 @@ class SepCMAESParams:
     step_size_init: float = 1.0
     antithetic: bool = True
 
+    def checks(self) -> dict[str, Check]:
+        return {"sigma_init": positive(self.sigma_init), "step_size_init": positive(self.step_size_init)}
+
 
 @dataclass
 class CEMRLConfig(AlgoConfig):
     default_actors: int = 10  # the population size
     n_grad: int | None = None  # individuals moved by gradient steps each generation; None = half
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        """Also the strategy's settings, `es` in each subclass (es.sigma_init, ...)."""
+        n_grad = Check(self.n_grad is None or 1 <= self.n_grad <= n_actors,
+                       f"must lie in [1, {n_actors}] (n_actors), or null")
+        strategy = {f"es.{key}": check for key, check in self.es.checks().items()}
+        return {**super().checks(n_actors), "n_grad": n_grad, **strategy}
 
 
 @dataclass
@@ -92,10 +106,9 @@ class GradientLearner(ActorCritic):
     loaded in turn. Targets, critic loss and actor loss are the base's (TD3); RDR compares the loaded
     actor with the rest of the population."""
 
-    def __init__(self, spec: EnvSpec, cfg: CEMRLConfig, beta: float, device: torch.device, seed: int,
-                 population: ActorEnsemble) -> None:
-        super().__init__(spec, cfg, 1, beta, device, seed)
-        self.population = population
+    population: ActorEnsemble  # the population whose members it trains in turn: CEMRL's, set by CEMRL
+
+    def setup(self) -> None:
         self.slot = 0
 
     def load(self, slot: int) -> None:
@@ -144,17 +157,15 @@ class CEMRL(Agent):
     min_actors = 2
     max_actors = None
 
-    def __init__(self, spec: EnvSpec, cfg: CEMRLConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
+    def setup(self) -> None:
+        spec, cfg, n_actors, device, seed = self.spec, self.cfg, self.n_actors, self.device, self.seed
         self.n_grad = n_actors // 2 if cfg.n_grad is None else cfg.n_grad
-        if not 1 <= self.n_grad <= n_actors:
-            raise ValueError(f"algo.n_grad={cfg.n_grad}: must lie in [1, n_actors={n_actors}]")
         self.population = ActorEnsemble(n_actors, spec.obs_dim, spec.act_dim, cfg.hidden, self.max_action)
         self.population.to(device).requires_grad_(False)
         self.mean_actor = ActorEnsemble(1, spec.obs_dim, spec.act_dim, cfg.hidden, self.max_action)
         self.mean_actor.to(device).requires_grad_(False)
-        self.learner = GradientLearner(spec, cfg, beta, device, seed, self.population)
+        self.learner = GradientLearner(spec, cfg, 1, self.beta, device, seed)
+        self.learner.population = self.population
         init = parameter_vectors(self.population)[0]  # the mean starts at one freshly initialised actor
         self.es = make_strategy(self.strategy, init.numel(), init.cpu().double().numpy(), pop_size=n_actors,
                                 seed=seed, **asdict(cfg.es))
@@ -200,7 +211,7 @@ class CEMRL(Agent):
         actor steps (the reference's ratio: one critic and n_grad actor updates per collected step).
         prev_steps >= n_actors >= n_grad: every rollout has at least one step. Returns the mean losses."""
         critic_steps, actor_steps = self.prev_steps // self.n_grad, self.prev_steps
-        # Running sums, not per-step lists: keeping every step's scalar grew the process by ~0.2 MB per step.
+        # Running sums, not per-step lists: a list of every step's loss tensors grows with the generation.
         critic_sum, actor_sums = torch.zeros((), device=self.device), {}
         for slot in range(self.n_grad):
             self.learner.load(slot)

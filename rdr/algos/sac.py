@@ -12,9 +12,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from rdr.algos.base import ActorCritic, EnvSpec
+from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, positive
 from rdr.nets import GaussianActorEnsemble, adam
 
 
@@ -29,6 +29,11 @@ class SACConfig(AlgoConfig):
     log_std_min: float = -5.0
     log_std_max: float = 2.0
 
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        log_std = Check(self.log_std_max > self.log_std_min, f"must be above algo.log_std_min={self.log_std_min}")
+        return {**super().checks(n_actors), "alpha_lr": positive(self.alpha_lr),
+                "init_alpha": positive(self.init_alpha), "log_std_max": log_std}  # log_std_min: its pair
+
 
 class SAC(ActorCritic):
     name = "sac"
@@ -36,14 +41,12 @@ class SAC(ActorCritic):
     config_class = SACConfig
     uses_actor_target = False
 
-    def __init__(self, spec: EnvSpec, cfg: SACConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
-        self.log_alpha = torch.tensor(float(np.log(cfg.init_alpha)), device=device, requires_grad=True)
-        self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr)
+    def setup(self) -> None:
+        self.log_alpha = torch.tensor(float(np.log(self.cfg.init_alpha)), device=self.device, requires_grad=True)
+        self.alpha_opt = adam([self.log_alpha], self.cfg.alpha_lr)
         # -dim(A) for log pi measured in the squashed space [-1, 1]^A (GaussianActorEnsemble.sample), so the
         # target does not depend on the task's action bound (docs/fidelity.md, "SAC").
-        self.target_entropy = -float(spec.act_dim)
+        self.target_entropy = -float(self.spec.act_dim)
 
     def build_actors(self) -> nn.Module:
         c = self.cfg
