@@ -1,6 +1,7 @@
 """Loading a trained agent from its run directory (rdr/runs.py) and rendering it (rdr/render.py)."""
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -93,6 +94,39 @@ def test_2d_gif_of_the_trained_policy(run_dir, tmp_path, capsys):
     assert not np.array_equal(frames[0], frames[-1])  # the point moved
 
 
+def test_2d_render_says_what_it_renders_shows_progress_and_stops_at_the_episodes_end(run_dir, tmp_path, capsys,
+                                                                                     monkeypatch):
+    monkeypatch.setattr(render, "PLANE_MAX_FRAMES", 11)  # the default stride keeps a video this many frames long
+    out = tmp_path / "nav.gif"
+    assert render.main([str(run_dir), "--out", str(out), "--size", "96"]) == 0
+    err = capsys.readouterr().err
+    # the tiny run's episodes last 50 steps (env.max_episode_steps) unless they reach the goal
+    steps = int(re.search(r"from reset seed 100: (\d+) steps \(episode return -?[\d.]+\), 11 frames ->", err)[1])
+    assert steps == 50 and "11/11" in err  # the progress bar's last state
+    assert len(gif_frames(out)) == 11  # steps 0, 5, ..., 50: the episode's end, then nothing more
+
+
+def test_2d_frames_label_their_axes(run_dir):
+    geometry = render.task_geometry(make_run_env(load_config(run_dir), 100))
+    _, ax = render.plane_axes(np.zeros((3, 2)), geometry, "t", 96)
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("x position", "y position")
+
+
+def test_gif_frames_are_streamed_as_changed_rectangles_and_read_back_exactly(tmp_path):
+    frames = []
+    for t in range(12):  # a 3-colour scene: a square moving over a background, a fixed bar
+        frame = np.full((40, 50, 3), 240, dtype=np.uint8)
+        frame[30:35, :] = (10, 20, 200)
+        frame[5 + t:10 + t, 5 + 2 * t:10 + 2 * t] = (200, 30, 30)
+        frames.append(frame)
+    frames.append(frames[-1].copy())  # an unchanged frame
+    render.write_gif(iter(frames), tmp_path / "a.gif", duration_ms=40)
+    read = gif_frames(tmp_path / "a.gif")
+    assert len(read) == len(frames) and all(np.array_equal(a, b) for a, b in zip(read, frames))
+    with Image.open(tmp_path / "a.gif") as gif:
+        assert gif.info["loop"] == 0 and gif.info["duration"] == 40
+
+
 @pytest.mark.parametrize(("steps", "stride", "frames"), [(6, 3, 3), (7, 3, 4), (6, 1, 7)])
 def test_stride_keeps_every_kth_frame_and_the_last(run_dir, tmp_path, steps, stride, frames):
     out = tmp_path / "nav.gif"
@@ -105,7 +139,7 @@ def test_bad_output_and_missing_ffmpeg_are_clear(run_dir, tmp_path, monkeypatch,
     assert "give a .gif or .mp4" in capsys.readouterr().err
     monkeypatch.setattr(render, "has_ffmpeg", lambda: False)
     assert render.main([str(run_dir), "--out", str(tmp_path / "nav.mp4")]) == 1
-    assert "pip install imageio-ffmpeg" in capsys.readouterr().err
+    assert 'imageio-ffmpeg package: pip install -e ".[render]"' in capsys.readouterr().err
 
 
 def test_2d_mp4_where_ffmpeg_is_installed(run_dir, tmp_path):
