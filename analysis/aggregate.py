@@ -51,6 +51,8 @@ class PairAggregate:
     iqm_ours: Estimate
     improvement: Estimate
     """P(Ours+X > X)."""
+    one_run_per_task: bool = False
+    """Both sides have a single run on every task: the intervals are the point estimates (nothing to resample)."""
 
 
 def aggregate_table(
@@ -88,6 +90,7 @@ def pair_aggregates(
             iqm_base=stratified_bootstrap([theirs], pooled_iqm, reps, seed=seed),
             iqm_ours=stratified_bootstrap([ours], pooled_iqm, reps, seed=seed),
             improvement=stratified_bootstrap([ours, theirs], probability_of_improvement, reps, seed=seed),
+            one_run_per_task=all(len(x) == 1 for x in [*ours, *theirs]),
         )
         for name, (ours, theirs) in strata.items()
     ]
@@ -108,6 +111,12 @@ def interval_estimates(scoreset: ScoreSet, reps: int = REPS, seed: int = SEED) -
             records.append({"method": method, "statistic": name, "value": value, "low": low[i], "high": high[i],
                             "tasks": len(tasks), "runs": sum(len(t) for t in tasks)})
     return pd.DataFrame.from_records(records)
+
+
+def one_run_per_task(scoreset: ScoreSet) -> list[str]:
+    """The methods with a single run on each of their tasks: the stratified bootstrap resamples nothing there, so
+    their intervals are the point estimate itself, and a figure must not claim one."""
+    return [m for m in scoreset.scores if all(len(x) == 1 for x in scoreset.tasks_of(m))]
 
 
 def taus_for(scoreset: ScoreSet, n: int = N_TAUS) -> np.ndarray:

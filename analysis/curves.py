@@ -9,6 +9,7 @@ that reached different steps are cut to the steps all of them have, and a note s
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -17,6 +18,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from analysis.cells import ALIASES, Grouping, group_runs, label_value
+from analysis.columns import column_label
 from analysis.grids import env_label
 from analysis.layout import figure_legend, new_figure
 from analysis.runs import Run
@@ -26,6 +28,7 @@ REPS = 2000
 SEED = 0
 CONFIDENCE = 0.95
 _MAX_PANEL_COLUMNS = 4
+_YLABEL_CHARS = 28  # a y label is wrapped to lines of this many characters: a panel is 2.8 inches tall
 
 
 class NoCurvesError(Exception):
@@ -144,10 +147,11 @@ def curves_figure(curves: Sequence[Curve], column: str, reps: int = REPS) -> Fig
     for ax, panel in zip(axes, panels, strict=False):
         for c in (c for c in curves if c.panel == panel):
             ax.plot(c.steps, c.mean, color=colors[c.label], label=c.label)
-            ax.fill_between(c.steps, c.low, c.high, color=colors[c.label], alpha=0.2, linewidth=0)
+            if c.n_runs > 1:  # one run: nothing to resample
+                ax.fill_between(c.steps, c.low, c.high, color=colors[c.label], alpha=0.2, linewidth=0)
         ax.set_title(panel, fontsize=9)
         ax.set_xlabel("environment steps")
-        ax.set_ylabel(column)
+        ax.set_ylabel(textwrap.fill(column_label(column), _YLABEL_CHARS))
     for ax in axes[len(panels):]:
         ax.set_visible(False)
     handles = {}
@@ -156,8 +160,14 @@ def curves_figure(curves: Sequence[Curve], column: str, reps: int = REPS) -> Fig
             handles.setdefault(label, handle)
     texts = [f"{label} (n={'/'.join(map(str, sorted(runs_per_label[label])))})" for label in handles]
     figure_legend(fig, list(handles.values()), texts, fontsize=7)
-    fig.suptitle(
-        f"{column} over training: mean over seeds, {CONFIDENCE:.0%} bootstrap band ({reps} resamples of the runs)",
-        fontsize=10,
-    )
+    fig.suptitle(f"{column_label(column)} over training: {_band_text(curves, reps)}", fontsize=10)
     return fig
+
+
+def _band_text(curves: Sequence[Curve], reps: int) -> str:
+    """What the lines and bands are; a cell of one run has no band."""
+    single = sum(c.n_runs == 1 for c in curves)
+    if single == len(curves):
+        return "one run per cell, so no bootstrap band"
+    text = f"mean over seeds, {CONFIDENCE:.0%} bootstrap band ({reps} resamples of the runs)"
+    return text + ("; none for the cells of one run (n=1)" if single else "")

@@ -14,6 +14,7 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from analysis.columns import column_label
 from analysis.grids import (
     PAPER_N_ACTORS,
     ActorCountSpec,
@@ -28,10 +29,7 @@ from analysis.layout import fit_text, new_figure
 from analysis.runs import Run, check_paper_cells, eval_frame
 from analysis.stats import DDOF, summarize
 
-DIVERSITY_METRICS = {
-    "phi_cosine": "mean pairwise cosine of actor representations",
-    "action_distance": "mean pairwise L2 distance of actions",
-}
+DIVERSITY_METRICS = ("phi_cosine", "action_distance")
 _COLORS = {False: "C0", True: "C3"}  # baseline, with RDR
 SAVE_DPI = 150
 
@@ -101,7 +99,7 @@ def diversity_curves(runs: Sequence[Run], metric: str, beta: float) -> Figure:
     algos = sorted({r.algo for r in multi})
     envs = sorted({r.env for r in multi})
     fig = curve_grid(multi, algos, envs, beta, metric, metric)
-    fig.suptitle(f"Actor diversity: {DIVERSITY_METRICS.get(metric, metric)}, mean ± std over seeds")
+    fig.suptitle(f"Actor diversity: {column_label(metric)}, mean ± std over seeds")
     return fig
 
 

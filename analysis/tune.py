@@ -19,6 +19,7 @@ from pathlib import Path
 
 import optuna
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from optuna.trial import FrozenTrial, TrialState
 
 from analysis.figures import save_figure
@@ -125,25 +126,30 @@ def history_figure(study: optuna.Study) -> Figure:
         history.scatter([t.number for t in pruned], [last_report(t)[1] for t in pruned], marker="x", color="0.5",
                         label="pruned (last report)", zorder=3)
     history.set(xlabel="trial", ylabel="score", title="optimisation history")
-    for t in done + pruned:
-        x, y = zip(*sorted(t.intermediate_values.items())) if t.intermediate_values else ((), ())
-        style = dict(color="C0", alpha=0.6) if t.state == TrialState.COMPLETE else dict(color="0.5", ls="--")
-        steps.plot(x, y, marker="." if t.state == TrialState.COMPLETE else "x", markevery=[-1] if x else None,
-                   **style)
+    history.xaxis.set_major_locator(MaxNLocator(integer=True))  # trials are numbered
+    # (trials, their line's label and style in the pruner's panel, their marks' label and style in a parameter's)
+    groups = ((done, "completed", dict(color="C0", alpha=0.6, marker="."), "completed", dict(color="C0", marker="o")),
+              (pruned, "pruned", dict(color="0.5", ls="--", marker="x"), "pruned (last report)",
+               dict(color="0.5", marker="x")))
+    for group, label, line, _, _ in groups:
+        for i, t in enumerate(group):
+            x, y = zip(*sorted(t.intermediate_values.items())) if t.intermediate_values else ((), ())
+            steps.plot(x, y, markevery=[-1] if x else None, label=label if i == 0 else "_nolegend_", **line)
     steps.set(xlabel="env steps (summed over a trial's runs)", ylabel="reported score",
               title="evaluations seen by the pruner")
     for ax, key in zip(axes[2:], keys):
-        for group, color, marker in ((done, "C0", "o"), (pruned, "0.5", "x")):
+        for group, _, _, label, marks in groups:
             points = [(t.params[key], t.value if t.state == TrialState.COMPLETE else last_report(t)[1])
                       for t in group if key in t.params]
             if points:
-                ax.scatter(*zip(*points), color=color, marker=marker)
+                ax.scatter(*zip(*points), label=label, **marks)
         distribution = next(t.distributions[key] for t in done + pruned if key in t.params)
         if getattr(distribution, "log", False):
             ax.set_xscale("log")
         ax.set(xlabel=key, ylabel="score", title=f"score against {key}")
-    if done or pruned:
-        history.legend(fontsize="small")
+    for ax in axes:  # every panel says which marks are which
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize="small")
     fig.suptitle(f"study {study.study_name}")
     return fig
 

@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 from test_analysis_helpers import STEPS, write_run
 
+from analysis.columns import column_label
 from analysis.curves import build_curves, curves_figure, seed_band
 from analysis.runs import load_runs
 
@@ -55,3 +56,22 @@ def test_curves_of_a_sweep_match_the_eval_files_and_cut_unequal_runs(tmp_path):
         assert ys.min() == pytest.approx(curve.low.min()) and ys.max() == pytest.approx(curve.high.max())
     assert [t.get_text() for t in fig.legends[0].get_texts()] == ["algo.nu=0.1 (n=5)", "algo.nu=0.2 (n=5)"]
     assert ax.get_xlabel() == "environment steps"
+
+
+def test_a_cell_of_one_run_has_no_band_and_the_text_says_so(tmp_path):
+    write_run(tmp_path, "darc", "nav2d_v1", 0.0, 0, final=-20.0)
+    write_run(tmp_path, "darc", "nav2d_v1", 0.001, 0, final=-10.0)
+    curves, _, _ = build_curves(load_runs([tmp_path]).runs, "return_mean", ["beta"], reps=50)
+    fig = curves_figure(curves, "return_mean", reps=50)
+    (ax,) = fig.get_axes()
+    assert not ax.collections and len(ax.get_lines()) == 2  # lines, no bands
+    assert " ".join(fig._suptitle.get_text().split()) == (
+        "mean evaluation return over training: one run per cell, so no bootstrap band")
+    assert ax.get_ylabel() == "mean evaluation return"
+    write_run(tmp_path, "darc", "nav2d_v1", 0.001, 1, final=-12.0)  # now one cell has two runs
+    curves, _, _ = build_curves(load_runs([tmp_path]).runs, "phi_cosine", ["beta"], reps=50)
+    fig = curves_figure(curves, "phi_cosine", reps=50)
+    assert len(fig.get_axes()[0].collections) == 1
+    assert " ".join(fig._suptitle.get_text().split()).endswith("; none for the cells of one run (n=1)")
+    assert " ".join(fig.get_axes()[0].get_ylabel().split()) == "mean pairwise cosine of actor representations"
+    assert column_label("return_2") == "evaluation return of episode 3" and column_label("new_col") == "new_col"

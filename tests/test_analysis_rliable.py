@@ -140,3 +140,58 @@ def test_figure_arguments_are_checked(tmp_path, capsys):
     assert main(["figure", "improvement", "sweep", str(tmp_path), "--by", "beta", "--baseline", "beta=0",
                  "--out", str(tmp_path / "o"), "--reps", "50"]) == 0
     assert pd.read_csv(tmp_path / "o" / "improvement_sweep.csv")["pair"].tolist() == ["beta=0.001 > beta=0"]
+
+
+def _drawn(monkeypatch, argv):
+    """The figure `main(argv)` draws, and its numbers (CSV), instead of writing them."""
+    from analysis import cli
+
+    made = {}
+    monkeypatch.setattr(cli, "_save", lambda figs, out, numbers: made.update(fig=next(iter(figs.values())),
+                                                                          frame=next(iter(numbers.values()))))
+    assert main(argv) == 0
+    return made["fig"], made["frame"]
+
+
+def _extremes_inside(ax):
+    """The score axis holds 0 and 1 as ticks, with room beyond both ends for the marks drawn there."""
+    low, high = ax.get_xlim()
+    assert low < 0 and high > 1 and {0.0, 1.0} <= {round(t, 6) for t in ax.get_xticks()}, ax.get_xlim()
+
+
+@pytest.mark.parametrize("seeds", [3, 1])
+def test_min_max_extremes_are_drawn_inside_the_frame_and_titles_match_the_intervals(tmp_path, monkeypatch, seeds):
+    """beta 0.001 beats beta 0 on every seed: min-max puts the best run at 1 and the worst at 0, and P = 1."""
+    for seed in range(seeds):
+        write_run(tmp_path, "darc", "nav2d_v1", 0.0, seed, final=-4.0 + seed * 0.5)
+        write_run(tmp_path, "darc", "nav2d_v1", 0.001, seed, final=-1.0 + seed * 0.25)
+    sweep = ["sweep", str(tmp_path), "--by", "beta", "--reps", "50", "--out", str(tmp_path / "o")]
+    intervals, frame = _drawn(monkeypatch, ["figure", "intervals", *sweep])
+    improvement, pairs = _drawn(monkeypatch, ["figure", "improvement", *sweep, "--baseline", "beta=0"])
+    profile, _ = _drawn(monkeypatch, ["figure", "profile", *sweep])
+    assert pairs["value"].tolist() == [1.0]  # every run of beta 0.001 beats every run of beta 0
+    for ax in [*intervals.get_axes(), *improvement.get_axes()]:
+        _extremes_inside(ax)
+    (p_mark,) = [line for line in improvement.get_axes()[0].get_lines() if line.get_linestyle() == "-"]
+    assert p_mark.get_xdata().tolist() == [1.0, 1.0]
+    titles = [fig._suptitle.get_text() for fig in (intervals, improvement, profile)]
+    bands = len(profile.get_axes()[0].collections)
+    if seeds == 1:  # nothing to resample: the intervals are the points, and no text claims one
+        assert all(" ".join(t.split()).endswith("one run per task, so no bootstrap intervals") for t in titles)
+        assert bands == 0 and (frame["low"] == frame["value"]).all() and (frame["high"] == frame["value"]).all()
+        assert frame[frame["statistic"] == "Mean"]["value"].tolist() == [0.0, 1.0]  # the min-max extremes
+    else:
+        assert all("95% stratified bootstrap intervals (50 replicates)" in " ".join(t.split()) for t in titles)
+        assert bands == 2
+
+
+def test_optimal_normalisation_reaches_1_on_the_score_axis(tmp_path, monkeypatch):
+    optimum = optimal_returns()["nav2d_v1"]
+    for seed, (base, ours) in enumerate([(-0.9, optimum - 1e-4), (-0.7, -0.29), (-0.5, -0.30)]):
+        write_run(tmp_path, "darc", "nav2d_v1", 0.0, seed, final=base)
+        write_run(tmp_path, "darc", "nav2d_v1", 0.001, seed, final=ours)
+    fig, frame = _drawn(monkeypatch, ["figure", "intervals", "sweep", str(tmp_path), "--by", "beta", "--reps", "50",
+                                      "--normalise", "optimal", "--out", str(tmp_path / "o")])
+    assert frame[frame["statistic"] == "Mean"]["high"].max() < 1.0  # the scores stop short of 1; the axis does not
+    for ax in fig.get_axes():
+        _extremes_inside(ax)

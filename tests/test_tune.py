@@ -253,3 +253,22 @@ def test_parallel_workers_share_the_study(tmp_path):
     results = _results(root)
     assert len(results) == 4 and {r["torch_threads"] for r in results.values()} == {1}
     assert sorted(r["beta"] for r in results.values()) == sorted(t.params["beta"] for t in study.trials)
+
+
+def test_the_report_figure_has_integer_trial_ticks_and_a_legend_on_every_panel():
+    from optuna.distributions import FloatDistribution
+    from optuna.trial import create_trial
+
+    study = optuna.create_study(study_name="s", direction="maximize")
+    beta = {"beta": FloatDistribution(1e-4, 1e-1, log=True)}
+    for value, state in ((0.9, TrialState.COMPLETE), (0.95, TrialState.COMPLETE), (0.5, TrialState.PRUNED)):
+        study.add_trial(create_trial(params={"beta": value / 10}, distributions=beta, state=state,
+                                     value=value if state == TrialState.COMPLETE else None,
+                                     intermediate_values={1000: value - 0.3, 2000: value}))
+    fig = history_figure(study)
+    fig.canvas.draw()
+    history, steps, against = fig.axes
+    assert all(float(t).is_integer() for t in history.get_xticks())
+    assert [t.get_text() for t in steps.get_legend().get_texts()] == ["completed", "pruned"]
+    assert [t.get_text() for t in against.get_legend().get_texts()] == ["completed", "pruned (last report)"]
+    assert history.get_legend() is not None
