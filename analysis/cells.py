@@ -32,6 +32,8 @@ when training adds such a key."""
 
 ALIASES = {"algo": "algo.name", "env": "env.name"}
 """Short names accepted by --by (result.json's own top-level names)."""
+SHORT = {full: short for short, full in ALIASES.items()}
+"""The name a key added to a grouping is shown by: the short one where there is one, as --by writes it."""
 
 EXTRA_KEYS = ("seed", "status")
 """Keys --by accepts besides the identity's: the replicate and the run's outcome."""
@@ -177,7 +179,8 @@ def group_runs(runs: Sequence[HasIdentity], by: Sequence[str], option: str = "--
         splitting = {k for g in groups.values() for k in varying_keys(g) if k not in named}
         if not splitting:
             break
-        keys.append(min(_ordered(splitting), key=lambda k: not k.endswith(".name")))
+        added = min(_ordered(splitting), key=lambda k: not k.endswith(".name"))
+        keys.append(SHORT.get(added, added))
     ordered = dict(sorted(groups.items(), key=lambda item: tuple(map(_sort_key, item[0]))))
     return Grouping(tuple(keys), tuple(keys[len(by):]), ordered)
 

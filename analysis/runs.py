@@ -210,7 +210,8 @@ def _dedupe(runs: Iterable[Run], flagged: list[str]) -> list[Run]:
             best[slot] = run
             continue
         keep, drop = sorted((run, other), key=lambda r: (r.status == "completed", r.steps), reverse=True)
-        flagged.append(f"duplicate seed {run.seed} of {run.key}: using {keep.path}, ignoring {drop.path}")
+        flagged.append(f"duplicate seed {run.seed} of {describe_cell(run.key)}: using {keep.path}, "
+                       f"ignoring {drop.path}")
         best[slot] = keep
     return sorted(best.values(), key=lambda r: (r.key, r.seed))
 

@@ -12,6 +12,7 @@ from analysis.grids import N_SEEDS, CellKey, Row, TableSpec, check_overlap, desc
 from analysis.paper import published
 from analysis.runs import Run, RunSet, check_paper_cells, runs_by_key
 from analysis.stats import Summary, summarize, welch_pvalue
+from rdr.wording import plural
 
 ALPHA = 0.05
 FORMATS = ("markdown", "latex", "csv")
@@ -124,7 +125,7 @@ def _protocol(runs: list[Run]) -> str:
         key=str,
     )
     texts = [
-        f"the last {fw} of {total} environment steps ({episodes} deterministic episodes every {every} steps; "
+        f"the last {fw} of {total} environment steps ({plural(episodes, 'deterministic episode')} every {every} steps; "
         f"budget {name})"
         for total, fw, episodes, every, name in budgets
     ]
@@ -160,18 +161,20 @@ def _notes(
     notes = []
     empty = [f"{label} on {env_label(env)}" for (label, env), c in cells.items() if not c.values]
     if empty:
-        notes.append(f"{len(empty)} of {len(cells)} cells have no completed run: {', '.join(empty)}.")
+        verb = "has" if len(empty) == 1 else "have"
+        notes.append(f"{len(empty)} of {plural(len(cells), 'cell')} {verb} no completed run: {', '.join(empty)}.")
     short = sum(1 for c in cells.values() if 0 < len(c.values) < c.expected)
     if short:
-        notes.append(f"{short} cells have fewer than {N_SEEDS} completed seeds.")
+        notes.append(f"{plural(short, 'cell')} {'has' if short == 1 else 'have'} fewer than {N_SEEDS} completed seeds.")
     excluded = Counter(r.status for r in in_grid if r.status != "completed")
     if excluded:
         counts = ", ".join(f"{n} {status}" for status, n in sorted(excluded.items()))
-        notes.append(f"Not included: {counts} runs of this grid (see `python -m analysis status`).")
+        notes.append(f"Not included, of this grid's runs: {counts} (see `python -m analysis status`).")
     if outside:
         notes.append("Ignored runs outside this table's grid: " + "; ".join(describe_cells(outside)) + ".")
     if runset.skipped:
-        notes.append(f"Skipped {len(runset.skipped)} unreadable run directories (listed on stderr).")
+        notes.append(f"Skipped {plural(len(runset.skipped), 'unreadable run directory', 'unreadable run directories')} "
+                     "(listed on stderr).")
     return tuple(notes)
 
 

@@ -26,6 +26,7 @@ from rdr.rates import Rate, reference_rate
 from rdr.records import RESULT, RunDirectory, RunDirectoryConflict
 from rdr.train import identity_of, skip_reason
 from rdr.validation import task_config
+from rdr.wording import plural
 
 NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY = (
     "new", "resume", "completed", "diverged (skipped)", "conflicting config", "running now")
@@ -87,8 +88,9 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
     skip_reason for completed and diverged runs, and `retry`)."""
     try:
         stored = directory.check_identity(identity)
-    except RunDirectoryConflict as err:
-        return CONFLICT, 0, str(err).splitlines()[1].strip()
+    except RunDirectoryConflict as err:  # its lines between the first and the remedy: one per differing key
+        differing = [line.strip() for line in str(err).splitlines()[1:-1]]
+        return CONFLICT, 0, f"{plural(len(differing), 'differing key')}: " + "; ".join(differing)
     if is_busy(directory.path):
         return BUSY, 0, "another process trains in it; this job would be refused"
     if skip_reason(stored, retry):
@@ -120,7 +122,7 @@ def measured_rates(run_root: Path) -> dict[tuple[str, str, int], Rate]:
     for key, runs in found.items():
         threads = Counter(t for _, t in runs).most_common(1)[0][0]
         rates[key] = Rate(statistics.median(r for r, _ in runs), threads,
-                          f"measured: median of {len(runs)} completed run(s) under {run_root}")
+                          f"measured: median of {plural(len(runs), 'completed run')} under {run_root}")
     return rates
 
 
@@ -161,7 +163,7 @@ def _hours(value: float | None) -> str:
 def format_plan(plans: list[JobPlan], launcher: str, parallel: int) -> str:
     """One line per job, then totals per state and the launcher's wall-clock estimate."""
     sources: dict[str, int] = {}
-    lines = [f"dry run: {len(plans)} job(s); nothing was run and no directory was created"]
+    lines = [f"dry run: {plural(len(plans), 'job')}; nothing was run and no directory was created"]
     for plan in plans:
         tag = ""
         if plan.rate is not None:
@@ -181,7 +183,7 @@ def format_plan(plans: list[JobPlan], launcher: str, parallel: int) -> str:
             cpu = [p.cpu_hours for p in group]
             cost = f", {_hours(sum(cpu) if None not in cpu else None)} CPU-h" if state in (NEW, RESUME) else ""
             refused = ", would be refused" if state in (CONFLICT, BUSY) else ""
-            lines.append(f"  {state}: {len(group)} job(s){cost}{refused}")
+            lines.append(f"  {state}: {plural(len(group), 'job')}{cost}{refused}")
     running = [p for p in plans if p.runs]
     hours = [p.hours for p in running]
     if None in hours:
@@ -190,5 +192,5 @@ def format_plan(plans: list[JobPlan], launcher: str, parallel: int) -> str:
         wall = "0 h: nothing to run"
     else:  # jobs run `parallel` at a time; no schedule beats the longest job or the total spread evenly
         wall = f"about {max(max(hours), sum(hours) / min(parallel, len(running))):.3g} h wall-clock"
-    lines.append(f"launcher {launcher}, {parallel} job(s) at a time: {len(running)} to run, {wall}")
+    lines.append(f"launcher {launcher}, {plural(parallel, 'job')} at a time: {len(running)} to run, {wall}")
     return "\n".join(lines)

@@ -23,9 +23,10 @@ from typing import Any
 from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from rdr.records import RESULT, atomic_write_bytes
+from rdr.wording import plural
 
 LEDGER = ".progress.jsonl"
 
@@ -85,12 +86,12 @@ class SweepProgress(Callback):
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         path = Path(config.hydra.sweep.dir) / LEDGER
-        if not path.is_file():
-            return
+        if OmegaConf.select(config, "hydra.sweeper.dry_run") or not path.is_file():
+            return  # a dry run starts no ledger: the one there is an earlier sweep's
         jobs = [json.loads(line) for line in path.read_text().splitlines()[1:] if line.strip()]
         counts = Counter(job["status"] for job in jobs)
-        print(f"sweep finished: {len(jobs)} jobs, " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())),
-              flush=True)
+        statuses = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        print(f"sweep finished: {plural(len(jobs), 'job')}, {statuses}", flush=True)
 
 
 def _shown(path: Path) -> Path:

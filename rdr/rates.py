@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rdr.wording import plural
+
 SOURCE = "docs/performance.md, the training loop on HalfCheetah-v5, 2-core AMD EPYC, 2026-12-13"
 
 # (algorithm, torch threads) -> env steps/s, at the actor count in MEASURED_ACTORS.
@@ -50,7 +52,7 @@ def reference_rate(algo: str, n_actors: int, threads: int | None) -> Rate | None
     usable = [t for t in rows if threads is None or t <= threads] or [min(rows)]
     t = max(usable)
     ref_actors = MEASURED_ACTORS[measured]
-    label = f"reference: {measured}" + (f" for {algo}" if measured != algo else "") + f", {t} thread(s)"
+    label = f"reference: {measured}" + (f" for {algo}" if measured != algo else "") + f", {plural(t, 'thread')}"
     if n_actors != ref_actors:
-        label += f", scaled from {ref_actors} to {n_actors} actors"
+        label += f", scaled from {ref_actors} to {plural(n_actors, 'actor')}"
     return Rate(rows[t] * ref_actors / n_actors, t, label)

@@ -45,7 +45,16 @@ def test_keys_that_follow_the_requested_ones_are_not_added(tmp_path):
     runs = load_runs([tmp_path]).runs
     assert varying_keys(runs) == ["env.name", "env.id"]
     assert group_runs(runs, ["env"]).keys == ("env",)
-    assert group_runs(runs, ["algo"]).keys == ("algo", "env.name")  # a .name key is preferred to env.id
+    assert group_runs(runs, ["algo"]).keys == ("algo", "env")  # a .name key is preferred to env.id, and shown short
+
+
+def test_an_added_key_has_the_name_it_has_in_by(tmp_path, capsys):
+    """summary --by beta over two algorithms adds the algorithm as `algo`, as --by algo names it."""
+    for algo in ("darc", "cal"):
+        write_run(tmp_path, algo, "nav2d_v1", 0.0, 0, final=-1.0)
+    runset = load_runs([tmp_path])
+    assert summary_frame(runset, ["beta"])[0].columns[:2].tolist() == ["beta", "algo"]
+    assert summary_frame(runset, ["algo"])[0].columns[:1].tolist() == ["algo"]
 
 
 def test_a_table_cell_holding_two_configurations_is_refused(tmp_path):
@@ -62,7 +71,8 @@ def test_the_same_run_in_two_sweeps_is_one_run(tmp_path):
     write_run(tmp_path / "a", "cal", "nav2d_v1", 0.0, 0, final=-8.0)
     write_run(tmp_path / "b", "cal", "nav2d_v1", 0.0, 0, final=-8.0)  # identity differs in sweep only
     runset = load_runs([tmp_path])
-    assert len(runset.runs) == 1 and "duplicate seed 0" in runset.warnings[0]
+    assert len(runset.runs) == 1
+    assert runset.warnings[0].startswith("duplicate seed 0 of cal on nav2d_v1, beta 0, n_actors 2: using ")
 
 
 def test_bad_keys_columns_and_empty_sweeps_are_clear_errors(tmp_path, capsys):

@@ -28,7 +28,7 @@ def test_table_markdown(sweep, capsys):
     out = capsys.readouterr().out
     assert "| 0.001 (CAL) | **-8.000 ± 0.791**† | – (0/5) |" not in out  # empty cells show the dash only
     assert "| 0.001 (CAL) | **-8.000 ± 0.791**† | – |" in out
-    assert "1 failed, 1 running runs" in out
+    assert "Not included, of this grid's runs: 1 failed, 1 running " in out
 
 
 def test_table_csv_to_file_with_paper(sweep, tmp_path, capsys):
@@ -57,13 +57,17 @@ def test_table_of_another_grid_says_what_it_found(sweep, capsys):
     assert "table 1 needs:" in err and "cal on nav2d_v1: beta 0.0001, 0.001, 0.01; n_actors 2" in err
 
 
-def test_status_counts_and_errors(sweep, capsys):
+def test_status_counts_and_errors(sweep, tmp_path, capsys):
     assert main(["status", str(sweep)]) == 0
     out = capsys.readouterr().out
     assert "| cal | nav2d_v1 | 0.001 | 2 | 5 | 0 | 0 | 0 | 0 | 0 | 0,1,2,3,4 |" in out
     assert "| darc | ant_nav | 0.01 | 2 | 0 | 1 | 0 | 1 | 0 | 0 | 0,1 |" in out
     assert "17 runs: 15 completed, 1 running, 0 interrupted, 1 failed, 0 diverged, 0 pruned; 0 unreadable" in out
     assert "failed: " in out and "seed0: RuntimeError: CUDA OOM" in out and "more" not in out
+    write_run(tmp_path / "one", "cal", "nav2d_v1", 0.0, 0, final=-1.0)
+    assert main(["status", str(tmp_path / "one")]) == 0
+    assert "\n1 run: 1 completed, 0 running, 0 interrupted, 0 failed, 0 diverged, 0 pruned; 0 unreadable run " \
+           "directories skipped\n" in capsys.readouterr().out
 
 
 def test_status_gives_an_eta_from_the_unfinished_runs_rates(tmp_path, capsys):

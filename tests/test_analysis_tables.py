@@ -61,9 +61,9 @@ def test_missing_seed_failed_run_and_corrupt_csv(tmp_path):
     row = next(line for line in render(table, "markdown").splitlines() if line.startswith(f"| {cal.label} |"))
     assert row.split(" | ")[2].endswith("(3/5) |")
     notes = " ".join(table.notes)
-    assert "1 failed runs" in notes
-    assert "Skipped 1 unreadable run directories" in notes
-    assert "1 cells have fewer than 5 completed seeds" in notes
+    assert "of this grid's runs: 1 failed " in notes
+    assert "Skipped 1 unreadable run directory " in notes
+    assert "1 cell has fewer than 5 completed seeds" in notes
 
 
 def _pair(root, algo, env, base, ours):

@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_dir
 
 import rdr.train as train
 from rdr import checkpoint, plan, rates
-from rdr.records import RunDirectory
+from rdr.records import RunDirectory, RunDirectoryConflict
 
 SEGMENT = "algo.batch_size=8,algo.hidden=[8],env.max_episode_steps=50"  # Hydra's override_dirname of the extras
 
@@ -69,6 +69,10 @@ def tree(root: Path) -> list:
 
 def test_dry_run_of_a_sweep_reports_each_job_and_creates_nothing(sweep_dir):
     """Through launch.py under Python 3.14's argparse help check (reproduced in py314_argparse.py)."""
+    from rdr import progress
+
+    progress.start(sweep_dir / "plan", 2)  # the ledger of an earlier real sweep: a dry run does not report it
+    progress.record(sweep_dir / "plan", {"status": "completed"})
     before = tree(sweep_dir)
     args = ["-m", *job(sweep_dir, "0,1,2,3"), "hydra.sweeper.dry_run=true"]
     code = ("import sys, runpy, py314_argparse; py314_argparse.install(); "
@@ -91,13 +95,15 @@ def test_dry_run_of_a_sweep_reports_each_job_and_creates_nothing(sweep_dir):
     assert line(1).split()[:4] == ["resume", "from", "step", "200"]
     assert float(line(1).split()[4]) == pytest.approx(100 * per_step, rel=0.01)
     assert line(2).split()[0] == "new" and float(line(2).split()[1]) == pytest.approx(300 * per_step, rel=0.01)
-    assert line(3).split()[:2] == ["conflicting", "config"] and "seed: stored 0, requested 3" in line(3)
+    assert line(3).split()[:2] == ["conflicting", "config"]
+    assert "(1 differing key: seed: stored 0, requested 3)" in line(3)
+    assert "sweep finished" not in out
     assert " algo=td3 beta=0 env=nav2d_v1 seed=2 budget=smoke " in line(2)  # the job's overrides
-    assert f"[1] measured: median of 2 completed run(s) under {sweep_dir}" in out  # seed 0's record twice
+    assert f"[1] measured: median of 2 completed runs under {sweep_dir}" in out  # seed 0's record twice
     assert "[1]" in line(1) and "[1]" in line(2)
-    for state in ("new: 1 job(s)", "resume: 1 job(s)", "completed: 1 job(s)", "conflicting config: 1 job(s), would"):
+    for state in ("new: 1 job", "resume: 1 job", "completed: 1 job", "conflicting config: 1 job, would"):
         assert f"  {state}" in out
-    wall = re.search(r"launcher basic, 1 job\(s\) at a time: 2 to run, about (\S+) h wall-clock", out)
+    wall = re.search(r"launcher basic, 1 job at a time: 2 to run, about (\S+) h wall-clock", out)
     assert float(wall.group(1)) == pytest.approx(400 * per_step / completed["torch_threads"], rel=0.01)
 
 
@@ -105,10 +111,10 @@ def test_jobs_without_completed_runs_are_priced_from_the_reference_table(tmp_pat
     cfg = compose_job("algo=darc", "threads=1", f"run_root={tmp_path}")
     priced = plan.plan_job(["algo=darc"], cfg)
     assert priced.state == "new" and priced.run_dir == (tmp_path / "default/darc/nav2d_v1/beta0.001-n2/seed0")
-    assert priced.rate.source == "reference: darc, 1 thread(s)"
+    assert priced.rate.source == "reference: darc, 1 thread"
     assert priced.cpu_hours == pytest.approx(10_000 / 23.2 / 3600)  # demo budget at docs/performance.md's rate
     five = rates.reference_rate("gd3", 5, None)
-    assert five.source == "reference: darc for gd3, 2 thread(s), scaled from 2 to 5 actors"
+    assert five.source == "reference: darc for gd3, 2 threads, scaled from 2 to 5 actors"
     assert five.steps_per_s == pytest.approx(39.0 * 2 / 5) and five.threads == 2
     assert rates.reference_rate("cepg", 10, 2).threads == 1  # CMAES was measured on one thread only
     assert rates.reference_rate("not_an_algorithm", 2, 1) is None
@@ -123,9 +129,9 @@ def test_totals_and_the_launchers_wall_clock(tmp_path):
     plans = [job_plan("new", 1.0), job_plan("new", 2.0), job_plan("resume", 1.0, step=500),
              job_plan("completed", None), job_plan("conflicting config", None)]
     out = plan.format_plan(plans, "joblib", 2)
-    assert "  new: 2 job(s), 3 CPU-h" in out and "  resume: 1 job(s), 0.5 CPU-h" in out
-    assert "  completed: 1 job(s)\n" in out and "  conflicting config: 1 job(s), would be refused" in out
-    assert out.endswith("launcher joblib, 2 job(s) at a time: 3 to run, about 2 h wall-clock")  # the 2 h job
+    assert "  new: 2 jobs, 3 CPU-h" in out and "  resume: 1 job, 0.5 CPU-h" in out
+    assert "  completed: 1 job\n" in out and "  conflicting config: 1 job, would be refused" in out
+    assert out.endswith("launcher joblib, 2 jobs at a time: 3 to run, about 2 h wall-clock")  # the 2 h job
     unknown = plan.format_plan([plan.JobPlan(("x=1",), tmp_path, "new", 0, 10, None)], "basic", 1)
     assert "[no rate known]" in unknown and "unknown (a job has no rate)" in unknown
 
@@ -172,3 +178,15 @@ def test_diverged_runs_and_retry_are_planned_as_a_rerun_decides_them(sweep_dir, 
         plan.NEW, 0, "retry=restart: starts again from step 0")
     completed = RunDirectory(run_dir(sweep_dir, 0))
     assert plan.job_state(completed, identity, "restart")[0] == plan.COMPLETED  # completed runs are never retrained
+
+
+def test_a_conflicting_job_names_every_key_that_differs_as_the_refusal_does(sweep_dir):
+    directory = RunDirectory(run_dir(sweep_dir, 0))
+    identity = json.loads(directory.result_path.read_text())["identity"]
+    other = {**identity, "beta": 0.5, "seed": 7, "budget": {**identity["budget"], "total_steps": 9, "eval_every": 3}}
+    state, _, detail = plan.job_state(directory, other)
+    refusal = pytest.raises(RunDirectoryConflict, directory.check_identity, other).value
+    differing = [line.strip() for line in str(refusal).splitlines()[1:-1]]
+    assert state == plan.CONFLICT and len(differing) == 4
+    assert detail == "4 differing keys: " + "; ".join(differing)
+    assert "beta: stored 0.0, requested 0.5" in detail and "budget.total_steps: stored 300, requested 9" in detail
