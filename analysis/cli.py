@@ -10,10 +10,12 @@ from pathlib import Path
 import pandas as pd
 from matplotlib.figure import Figure
 
-from analysis import aggregate, aggregate_figures, curves, figures, scores, summary, tables, trajectories
+from analysis import aggregate, aggregate_figures, curves, export, figures, scores, summary, tables, trajectories
 from analysis.cells import MixedCellError, UnknownKeyError
 from analysis.grids import ACTOR_COUNT_FIGURE, CURVE_FIGURES, RDR_BETA, TABLES, GridMismatchError
 from analysis.runs import NoRunsError, RunSet, load_runs
+from rdr import extras
+from rdr.wording import command_name, plural
 
 AGGREGATE_FIGURES = ("profile", "intervals", "improvement")
 """Figures of any score set: ``figure NAME {1,2,sweep} RUNS...``."""
@@ -25,14 +27,21 @@ class UsageError(Exception):
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m analysis", description=__doc__)
+    parser = argparse.ArgumentParser(prog=command_name("analysis", "rdr-analysis"),
+                                     description="Tables, figures, summaries and status of run directories.",
+                                     epilog="Each command's options: COMMAND --help.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    def command(name: str, text: str, number: dict | None = None) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=text, description=text)
+    def subcommand(name: str, text: str) -> argparse.ArgumentParser:
+        # argparse %-formats help strings (not descriptions): a literal % must be doubled there
+        return sub.add_parser(name, help=text.replace("%", "%%"), description=text)
+
+    def command(name: str, text: str, number: dict | None = None, runs: str = "") -> argparse.ArgumentParser:
+        p = subcommand(name, text)
         if number is not None:
             p.add_argument("number", **number)
-        p.add_argument("runs", nargs="+", type=Path, help="sweep roots or run directories, searched at any depth")
+        p.add_argument("runs", nargs="+", type=Path,
+                       help=f"sweep roots or run directories, searched at any depth{runs}")
         p.add_argument(
             "--stale-minutes",
             type=float,
@@ -86,10 +95,14 @@ def _parser() -> argparse.ArgumentParser:
     bootstrap_options(p)
 
     text = "every actor's stored trajectories, one panel per run, baseline and RDR side by side (PNG + PDF)"
-    trajectories.add_arguments(sub.add_parser("trajectories", help=text, description=text))
+    trajectories.add_arguments(subcommand("trajectories", text))
+
+    command("export", "replay the CSV files of finished runs into tracking backends, for runs that completed before "
+            "the logger was added (idempotent)", runs=", and the logger overrides as launch.py takes them: "
+            "logger=[tensorboard,wandb,mlflow] logger.wandb.mode=online ...")
 
     text = "a study of python -m rdr.tune: best trials, parameter importances, optimisation history (PNG + PDF)"
-    p = sub.add_parser("tune", help=text, description=text)
+    p = subcommand("tune", text)
     p.add_argument("study", type=Path, help="a study.db, a study directory RUN_ROOT/NAME, or a run root")
     p.add_argument("--out", type=Path, required=True, help="output directory of the figures")
     p.add_argument("--top", type=int, default=5, help="best trials listed")
@@ -120,9 +133,9 @@ def _load(args: argparse.Namespace) -> RunSet:
     for line in runset.warnings:
         print(f"warning: {line}", file=sys.stderr)
     if not runset.runs:
-        raise UsageError(
-            f"all {len(runset.skipped)} run directories under {', '.join(map(str, args.runs))} are unreadable"
-        )
+        one = len(runset.skipped) == 1
+        found = "the run directory" if one else f"all {len(runset.skipped)} run directories"
+        raise UsageError(f"{found} under {', '.join(map(str, args.runs))} {'is' if one else 'are'} unreadable")
     return runset
 
 
@@ -175,7 +188,7 @@ def _score_set(args: argparse.Namespace, runset: RunSet) -> tuple[scores.ScoreSe
         scoreset, note = scores.sweep_scores(runset.runs, _keys(args.by), args.task, args.normalise, args.baseline)
         if note:
             print(f"note: {note}", file=sys.stderr)
-        return scoreset, f"{len(scoreset.tasks)} task{'' if len(scoreset.tasks) == 1 else 's'}"
+        return scoreset, plural(len(scoreset.tasks), "task")
     spec = TABLES[int(args.grid)]
     return scores.table_scores(spec, runset, args.normalise), f"Table {spec.paper_id}"
 
@@ -183,10 +196,11 @@ def _score_set(args: argparse.Namespace, runset: RunSet) -> tuple[scores.ScoreSe
 def _aggregate_figure(args: argparse.Namespace, runset: RunSet) -> None:
     scoreset, what = _score_set(args, runset)
     stem = f"{args.number}_{'sweep' if args.grid == 'sweep' else 'table' + args.grid}"
-    interval = f"95% stratified bootstrap intervals ({args.reps} replicates)"
+    single = aggregate.one_run_per_task(scoreset)
+    interval = aggregate_figures.interval_caption(args.reps, single, len(scoreset.scores))
     if args.number == "profile":
         frame = aggregate.performance_profiles(scoreset, reps=args.reps, seed=args.seed)
-        fig = aggregate_figures.profile_figure(frame, f"Performance profiles, {what}: {interval}")
+        fig = aggregate_figures.profile_figure(frame, f"Performance profiles, {what}: {interval}", single)
     elif args.number == "intervals":
         frame = aggregate.interval_estimates(scoreset, reps=args.reps, seed=args.seed)
         fig = aggregate_figures.intervals_figure(frame, f"Aggregate scores, {what}: {interval}")
@@ -199,6 +213,8 @@ def _aggregate_figure(args: argparse.Namespace, runset: RunSet) -> None:
         if len(results) == 2:  # one pair: its "all" row would repeat it
             results = results[:1]
         frame = aggregate_figures.improvement_frame(results)
+        interval = aggregate_figures.interval_caption(
+            args.reps, [r.label for r in results if r.one_run_per_task], len(results))
         fig = aggregate_figures.improvement_figure(results, f"Probability of improvement, {what}: {interval}")
     print(f"score: {scoreset.normalisation}", file=sys.stderr)
     _save({stem: fig}, args.out, {stem: frame})
@@ -245,7 +261,8 @@ def _status(args: argparse.Namespace, runset: RunSet) -> None:
         print(f"note: {grouping.note()}", file=sys.stderr)
     sys.stdout.write(summary.frame_to_markdown(frame))
     totals = ", ".join(f"{frame[s].sum()} {s}" for s in summary.STATUSES)
-    print(f"\n{len(runset.runs)} runs: {totals}; {len(runset.skipped)} unreadable run directories skipped")
+    skipped = plural(len(runset.skipped), "unreadable run directory", "unreadable run directories")
+    print(f"\n{plural(len(runset.runs), 'run')}: {totals}; {skipped} skipped")
     eta = summary.eta_line(runset)
     if eta:
         print(eta)
@@ -261,6 +278,7 @@ _COMMANDS = {
     "summary": _summary,
     "status": _status,
     "curves": _curves,
+    "export": export.export,
 }
 
 
@@ -277,12 +295,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     if args.command == "tune":  # reads an Optuna storage; optuna comes with the tune extra
+        missing = extras.missing(f"{parser.prog} tune", "optuna", "sqlalchemy")
+        if missing:
+            print(f"error: {missing}", file=sys.stderr)
+            return 1
         from analysis import tune
 
         return tune.run(args)
     if args.command == "figure" and args.number in AGGREGATE_FIGURES:
         _take_grid(parser, args)
     try:
+        if args.command == "export":
+            export.take_overrides(args)
         if args.command == "trajectories":  # reads trajectory files, not the run table
             _check_out(args.out)
             return trajectories.run(args)
@@ -295,6 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         UnknownKeyError,
         scores.ScoreError,
         curves.NoCurvesError,
+        export.ExportError,
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -20,12 +20,11 @@ from __future__ import annotations
 import csv
 import fcntl
 import hashlib
-import importlib.util
 import logging
 import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager, nullcontext, suppress
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,12 +32,13 @@ from typing import Any, Protocol
 
 from omegaconf import OmegaConf
 
-from rdr.config import Config, MlflowConfig, TensorBoardConfig, WandbConfig
+from rdr import extras
+from rdr.config import Config, LoggerConfig, MlflowConfig, TensorBoardConfig, WandbConfig
 
 log = logging.getLogger(__name__)
 
-# The module each backend needs and the extra that installs it.
-REQUIRES = {"tensorboard": ("tensorboard", "tensorboard"), "wandb": ("wandb", "wandb"), "mlflow": ("mlflow", "mlflow")}
+# The module each backend imports (rdr/extras.py names the extra that installs it).
+REQUIRES = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 WANDB_MODES = ("offline", "online", "disabled")
 MLFLOW_DB = "mlflow.db"  # the default store, under the run root: MLflow 3 refuses its old file store by default
 
@@ -66,16 +66,20 @@ class Backend(Protocol):
 
 def selected(cfg: Config) -> list[str]:
     """The backends besides the CSV files that the `logger` group selects."""
-    return [name for name in REQUIRES if getattr(cfg.logger, name) is not None]
+    return selected_backends(cfg.logger)
+
+
+def selected_backends(logger: LoggerConfig) -> list[str]:
+    return [name for name in REQUIRES if getattr(logger, name) is not None]
 
 
 def problems(cfg: Config) -> list[str]:
     """Why the selected backends cannot run (a missing extra, a bad option, an unwritable directory)."""
     found = []
     for name in selected(cfg):
-        module, extra = REQUIRES[name]
-        if importlib.util.find_spec(module) is None:
-            found.append(f"logger={name} needs the {module} package: pip install -e \".[{extra}]\"")
+        message = extras.missing(f"logger={name}", REQUIRES[name])
+        if message:
+            found.append(message)
     if cfg.logger.wandb is not None:
         options = cfg.logger.wandb
         if options.mode not in WANDB_MODES:
@@ -160,6 +164,28 @@ class TensorBoard:
     def close(self, status: str) -> None:
         self.writer.close()
 
+    @staticmethod
+    def held(options: TensorBoardConfig, run: TrackedRun) -> dict[str, int]:
+        """The last step of each kind of row the run directory's event files hold, as TensorBoard reads them
+        (points hidden by a later purge_step not counted)."""
+        if not any(run.path.glob("events.out.tfevents.*")):
+            return {}
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        events = EventAccumulator(str(run.path), size_guidance={"scalars": 0})
+        events.Reload()
+        return _last_steps((tag, event.step) for tag in events.Tags()["scalars"] for event in events.Scalars(tag))
+
+
+def _last_steps(points: Iterable[tuple[str, int]]) -> dict[str, int]:
+    """{"train": last step, "eval": last step} of (tag, step) points tagged train/... and eval/... (or train, eval)."""
+    last: dict[str, int] = {}
+    for tag, step in points:
+        kind = tag.partition("/")[0]
+        if kind in ("train", "eval"):
+            last[kind] = max(last.get(kind, 0), int(step))
+    return last
+
 
 def wandb_id(run_dir: Path) -> str:
     """A W&B run id that every attempt of the run directory gets: a hash of its absolute path."""
@@ -203,6 +229,13 @@ class Wandb:
         self.run.finish(exit_code=0 if status == "completed" else 1)
         self.marker.write_text(str(self.last_step))
 
+    @staticmethod
+    def held(options: WandbConfig, run: TrackedRun) -> dict[str, int]:
+        """Every row up to the step a finished attempt noted (rows are logged in step order)."""
+        marker = run.path / WANDB_SAVED
+        step = int(marker.read_text()) if marker.is_file() else 0
+        return {"train": step, "eval": step}
+
 
 def csv_rows(run_dir: Path, after: int, through: int) -> list[tuple[str, dict[str, float]]]:
     """The rows of train.csv and eval.csv with after < step <= through, in step order (train before eval)."""
@@ -243,10 +276,9 @@ class Mlflow:
                 experiment_id = self.client.create_experiment(name, artifact_location=artifacts)
             else:
                 experiment_id = experiment.experiment_id
-            found = self.client.search_runs([experiment_id], max_results=1,
-                                            filter_string=f"tags.`{MLFLOW_RUN_TAG}` = '{run.path.absolute()}'")
+            found = _mlflow_run(self.client, experiment_id, run)
             if found:
-                self.run_id = found[0].info.run_id
+                self.run_id = found.info.run_id
                 self.client.update_run(self.run_id, status="RUNNING")
             else:
                 created = self.client.create_run(experiment_id, run_name=run.name,
@@ -256,11 +288,7 @@ class Mlflow:
                 for start in range(0, len(params), MLFLOW_PARAMS_PER_CALL):
                     self.client.log_batch(self.run_id, params=params[start:start + MLFLOW_PARAMS_PER_CALL])
             # Rows an earlier attempt logged past the checkpoint are recomputed identically on resume: skip them.
-            self.logged = {kind: self._last_step(f"{kind}/{column}")
-                           for kind, column in (("train", "update"), ("eval", "return_mean"))}
-
-    def _last_step(self, key: str) -> int:
-        return max((m.step for m in self.client.get_metric_history(self.run_id, key)), default=-1)
+            self.logged = _mlflow_logged(self.client, self.run_id)
 
     def log(self, kind: str, row: dict[str, float]) -> None:
         from mlflow.entities import Metric
@@ -281,6 +309,33 @@ class Mlflow:
     def close(self, status: str) -> None:
         with self.lock():
             self.client.set_terminated(self.run_id, MLFLOW_STATUS[status])
+
+    @staticmethod
+    def held(options: MlflowConfig, run: TrackedRun) -> dict[str, int]:
+        """The last step of each kind the run's MLflow run holds; creates nothing (no store, no experiment)."""
+        from mlflow import MlflowClient
+
+        uri = mlflow_uri(options, run.run_root)
+        db = sqlite_path(uri)
+        if db is not None and not db.is_file():
+            return {}
+        client = MlflowClient(tracking_uri=uri)
+        experiment = client.get_experiment_by_name(options.experiment or run.sweep)
+        found = None if experiment is None else _mlflow_run(client, experiment.experiment_id, run)
+        return {} if found is None else _mlflow_logged(client, found.info.run_id)
+
+
+def _mlflow_run(client: Any, experiment_id: str, run: TrackedRun) -> Any:
+    """The MLflow run of this run directory (tagged with it), or None."""
+    found = client.search_runs([experiment_id], max_results=1,
+                               filter_string=f"tags.`{MLFLOW_RUN_TAG}` = '{run.path.absolute()}'")
+    return found[0] if found else None
+
+
+def _mlflow_logged(client: Any, run_id: str) -> dict[str, int]:
+    """The last step of each kind of row logged to the MLflow run (-1: none), from a column every row has."""
+    return {kind: max((m.step for m in client.get_metric_history(run_id, f"{kind}/{column}")), default=-1)
+            for kind, column in (("train", "update"), ("eval", "return_mean"))}
 
 
 def _file_lock(path: Path):
@@ -359,3 +414,58 @@ def open_trackers(cfg: Config, run_dir: Path, resume_step: int) -> Trackers:
 
 class TrackingError(RuntimeError):
     """A selected tracking backend could not start."""
+
+
+# ----- runs that finished before a backend was added ------------------------------------------------------
+def lacking(cfg: Config, run_dir: Path) -> dict[str, dict[str, int]]:
+    """The selected backends that lack rows of the run's train.csv and eval.csv, each with the last step of each
+    kind of row it holds (a kind it has none of: absent, or -1)."""
+    run = tracked_run(cfg, run_dir, resume_step=0)
+    last = _last_steps((kind, row["step"]) for kind, row in csv_rows(run_dir, after=-1, through=math.inf))
+    found = {}
+    for name in selected(cfg):
+        held = BACKENDS[name].held(getattr(cfg.logger, name), run)
+        if any(held.get(kind, 0) < step for kind, step in last.items()):
+            found[name] = held
+    return found
+
+
+def backfill(cfg: Config, run_dir: Path, final_return: float | None) -> dict[str, int]:
+    """Send every row of a finished run's CSV files that a selected backend lacks, through that backend's own
+    sink as the run would have (then `final_return` as its summary); the number of rows each backend lacked. A
+    backend that holds every row is not opened, so a second call sends nothing.
+
+    Each backend is opened as a resume from the earliest step it lacks: TensorBoard hides what its event files
+    hold past that step and gets those rows again, W&B continues its run, MLflow skips the rows it has."""
+    sent = {}
+    for name, held in lacking(cfg, run_dir).items():
+        rows = csv_rows(run_dir, after=-1, through=math.inf)
+        start = max(0, min(held.get(kind, 0) for kind in {kind for kind, _ in rows}))
+        backend = BACKENDS[name](getattr(cfg.logger, name), tracked_run(cfg, run_dir, resume_step=start))
+        status = "failed"
+        try:  # unlike a live run's Trackers, an error here is the command's error: it propagates
+            for kind, row in rows:
+                if row["step"] > start:
+                    backend.log(kind, row)
+            if final_return is not None:
+                backend.summary({"final_return": final_return})
+            status = "completed"
+        finally:
+            backend.close(status)
+        sent[name] = sum(row["step"] > held.get(kind, 0) for kind, row in rows)
+    return sent
+
+
+def skip_notice(cfg: Config, run_dir: Path) -> str:
+    """For a completed run a launch skips: a line naming the selected backends that lack its rows (it finished
+    before they were added) and the command that sends them; "" when none does."""
+    if not selected(cfg):
+        return ""
+    try:
+        names = list(lacking(cfg, run_dir))
+    except Exception as err:  # a notice is advice: a backend that cannot be read must not fail the launch
+        return f"\n  (could not check what logger={','.join(selected(cfg))} holds of this run: {err})"
+    if not names:
+        return ""
+    return (f"\n  logger={','.join(names)} lacks rows of this run (it completed before the logger was added): "
+            f"python -m analysis export {run_dir} logger=[{','.join(names)}]")

@@ -37,6 +37,7 @@ from rdr.envs.state import env_state, restore_env_state
 from rdr.records import RunDirectory, RunDirectoryConflict, provenance
 from rdr.trajectories import record_trajectories, save_trajectories, supported, trajectory_file
 from rdr.validation import ConfigError, validate
+from rdr.wording import plural
 
 log = logging.getLogger(__name__)
 devices.set_cublas_workspace()  # entry points other than rdr.cli (which sets it before torch loads)
@@ -385,7 +386,7 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
             skipped = skip_reason(stored, config.retry)
             if skipped:
                 directory.discard_hydra_files()
-                print(f"skipped: {directory.path} {skipped}")
+                print(f"skipped: {directory.path} {skipped}" + tracking.skip_notice(config, directory.path))
                 return stored["final_return"] if stored.get("status") == "completed" else math.nan
             # verifies everything a resume reads, before anything is changed
             found = None if config.retry == "restart" else checkpoint.find(directory, identity)
@@ -403,7 +404,8 @@ def skip_reason(stored: dict | None, retry: str | None) -> str | None:
     if stored is None:
         return None
     if stored.get("status") == "completed":
-        return f"already completed (final return {stored['final_return']})"
+        final = stored["final_return"]
+        return f"already completed (final return {final:.3f})" if final is not None else "already completed"
     if stored.get("status") == "diverged" and retry is None:
         return (f"diverged ({stored.get('error')}); rerun with retry=diverged to resume it from its last good "
                 "checkpoint, or retry=restart to start it again from step 0")
@@ -439,6 +441,7 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
                 print(f"resuming {directory.path} from step {trainer.progress.step}"
                       + (fallback if found.path != directory.checkpoint_path else ""))
             else:
+                print(f"run directory: {directory.path}")
                 directory.remove_checkpoint()  # retry=restart, or files of a save that never committed
                 directory.eval_log.remove()
                 directory.train_log.remove()
@@ -471,7 +474,7 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
     if not cfg.keep_checkpoint:
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
     print(f"final return {result:.3f}  ({cfg.algo.name} on {cfg.env.name}, beta={cfg.beta}, "
-          f"{n_actors} actor(s), seed {cfg.seed})\nrun directory: {directory.path}")
+          f"{plural(n_actors, 'actor')}, seed {cfg.seed})\nrun directory: {directory.path}")
     return result
 
 

@@ -4,6 +4,7 @@ checkpoint and is resumed, logging to TensorBoard, W&B (offline) and MLflow at o
 import json
 import logging
 import struct
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -214,11 +215,12 @@ def test_writers_are_closed_with_the_way_the_run_ended(error, status):
     assert recorder.closed == status
 
 
-def test_a_missing_extra_is_refused_before_compute_naming_it(tiny, monkeypatch):
-    real = tracking.importlib.util.find_spec
-    monkeypatch.setattr(tracking.importlib.util, "find_spec", lambda name: None if name == "wandb" else real(name))
-    with pytest.raises(ConfigError, match=r'logger=wandb needs the wandb package: pip install -e "\.\[wandb\]"'):
-        validate(train.to_config(tiny("logger=[csv,wandb]")))
+@pytest.mark.parametrize("backend", ["tensorboard", "wandb", "mlflow"])
+def test_a_missing_extra_is_refused_before_compute_naming_it(backend, tiny, monkeypatch):
+    monkeypatch.setitem(sys.modules, backend, None)  # as if not installed
+    with pytest.raises(ConfigError, match=rf'logger={backend} needs the {backend} package: pip install -e '
+                                          rf'"\.\[{backend}\]"'):
+        validate(train.to_config(tiny(f"logger=[csv,{backend}]")))
 
 
 def test_an_unwritable_tracking_directory_is_refused_naming_the_key(tiny, tmp_path):
@@ -239,3 +241,72 @@ def test_an_unknown_logger_is_refused_at_compose_time_naming_the_group():
 def test_the_logger_is_not_part_of_the_run_identity():  # nor a run-path segment: RUNTIME_KEYS (test_launch)
     plain, tracked = compose_config(*TINY), compose_config(*TINY, ALL)
     assert train.identity_of(train.to_config(plain), 2) == train.identity_of(train.to_config(tracked), 2)
+
+
+# ----- python -m analysis export: runs that finished before the logger was added --------------------------------
+def test_export_sends_a_finished_runs_rows_to_every_backend_once(resumed, tmp_path, monkeypatch, capsys):
+    """A copy of the resumed run's CSV files and record, which no backend has seen, is exported twice; each backend,
+    read back with its own client, holds every row once. The live-tracked run itself gets nothing more."""
+    from mlflow import MlflowClient
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from test_analysis_helpers import write_run
+
+    from analysis.cli import main
+
+    for var in ("WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR"):
+        monkeypatch.setenv(var, str(tmp_path / var))
+    copy = tmp_path / "runs" / resumed.relative_to(resumed.parents[4])
+    copy.mkdir(parents=True)
+    for name in ("train.csv", "eval.csv", "result.json"):
+        (copy / name).write_bytes((resumed / name).read_bytes())
+    write_run(tmp_path / "runs" / "trk", "darc", "nav2d_v1", 0.5, 9, final=None, status="running")  # left out
+    final = json.loads((copy / "result.json").read_text())["final_return"]
+
+    with monkeypatch.context() as hidden:  # a missing extra: refused before anything is sent
+        hidden.setitem(sys.modules, "tensorboard", None)
+        assert main(["export", str(tmp_path / "runs"), ALL]) == 1
+    refusal = capsys.readouterr().err
+    assert 'logger=tensorboard needs the tensorboard package: pip install -e ".[tensorboard]"' in refusal
+    assert not list(copy.glob("events.*")) and not (copy / "wandb").exists()
+
+    skip = compose_config(*TINY, "logger=[csv,tensorboard]", f"run_root={tmp_path / 'runs'}", "sweep=trk")
+    assert train.run(skip, copy) == final
+    assert f"logger=tensorboard lacks rows of this run (it completed before the logger was added): python -m " \
+           f"analysis export {copy} logger=[tensorboard]" in capsys.readouterr().out
+    assert main(["export", str(tmp_path / "runs"), ALL]) == 0
+    rows = len(pd.read_csv(copy / "train.csv")) + len(pd.read_csv(copy / "eval.csv"))
+    assert capsys.readouterr().out == (f"1 finished run: tensorboard: {rows} rows of 1 run; wandb: {rows} rows of 1 "
+                                       f"run; mlflow: {rows} rows of 1 run; 1 unfinished run left out (tracked when "
+                                       "they resume)\n")
+    assert main(["export", str(tmp_path / "runs"), ALL]) == 0  # again: nothing is sent twice
+    assert "nothing to send: tensorboard, wandb, mlflow already hold every row" in capsys.readouterr().out
+    train.run(skip, copy)
+    assert "lacks" not in capsys.readouterr().out
+
+    (events,) = copy.glob("events.out.tfevents.*")
+    reader = EventAccumulator(str(copy), size_guidance={"scalars": 0})
+    reader.Reload()
+    tags = [t for t in reader.Tags()["scalars"] if t != "final_return"]
+    assert close({(tag, e.step, e.value) for tag in tags for e in reader.Scalars(tag)}, csv_points(copy))
+    assert all(len({e.step for e in reader.Scalars(t)}) == len(reader.Scalars(t)) for t in tags)
+    assert [e.value for e in reader.Scalars("final_return")] == [pytest.approx(final)]
+
+    (file,) = copy.glob("wandb/offline-run-*/run-*.wandb")
+    assert file.name == f"run-{tracking.wandb_id(copy)}.wandb"
+    history = [{key_of(i): json.loads(i.value_json) for i in r.history.item} for r in wandb_records(file)
+               if r.HasField("history")]
+    points = [(k, int(row["env_step"]), float(v)) for row in history for k, v in row.items()
+              if k.startswith(("train/", "eval/"))]
+    assert len(points) == len(set(points)) and close(set(points), csv_points(copy))
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'runs' / 'mlflow.db'}")
+    (run,) = client.search_runs([client.get_experiment_by_name("trk").experiment_id])
+    assert run.data.tags[tracking.MLFLOW_RUN_TAG] == str(copy) and run.info.status == "FINISHED"
+    points = [(key, m.step, m.value) for key in run.data.metrics if key != "final_return"
+              for m in client.get_metric_history(run.info.run_id, key)]
+    assert len(points) == len(set(points)) and close(set(points), csv_points(copy))
+    assert [m.value for m in client.get_metric_history(run.info.run_id, "final_return")] == [pytest.approx(final)]
+
+    live = sorted(resumed.rglob("*"))
+    assert main(["export", str(resumed), ALL]) == 0  # tracked live from its first step: it holds every row
+    assert "nothing to send" in capsys.readouterr().out and sorted(resumed.rglob("*")) == live

@@ -108,9 +108,12 @@ def test_evaluations_of_a_mujoco_task_start_from_the_same_noisy_states():
 def test_completed_run_is_skipped_and_a_different_config_refused(tiny, tmp_path, capsys):
     run_dir = tmp_path / "run"
     first = train.run(tiny(), run_dir)
+    out = capsys.readouterr().out
+    assert out.index(f"run directory: {run_dir}\n") < out.index("final return")  # named when the run starts
+    assert "(darc on nav2d_v1, beta=0.001, 2 actors, seed 0)" in out
     before = digest(run_dir)
     assert train.run(tiny(), run_dir) == first
-    assert "skipped" in capsys.readouterr().out
+    assert capsys.readouterr().out == f"skipped: {run_dir} already completed (final return {first:.3f})\n"
     with pytest.raises(RunDirectoryConflict, match=r"algo.actor_lr: stored 0.001, requested 0.0005"):
         train.run(tiny("algo.actor_lr=0.0005"), run_dir)
     assert digest(run_dir) == before
