@@ -27,6 +27,7 @@ import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager, nullcontext, suppress
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -62,6 +63,9 @@ class Backend(Protocol):
     def summary(self, values: dict[str, float]) -> None: ...
 
     def close(self, status: str) -> None: ...  # status: completed, failed or interrupted
+
+    @staticmethod
+    def held(options: Any, run: TrackedRun) -> dict[str, int]: ...  # the last step of each kind of row it holds
 
 
 def selected(cfg: Config) -> list[str]:
@@ -313,16 +317,23 @@ class Mlflow:
     @staticmethod
     def held(options: MlflowConfig, run: TrackedRun) -> dict[str, int]:
         """The last step of each kind the run's MLflow run holds; creates nothing (no store, no experiment)."""
-        from mlflow import MlflowClient
-
         uri = mlflow_uri(options, run.run_root)
         db = sqlite_path(uri)
         if db is not None and not db.is_file():
             return {}
-        client = MlflowClient(tracking_uri=uri)
+        client = _mlflow_client(uri)
         experiment = client.get_experiment_by_name(options.experiment or run.sweep)
         found = None if experiment is None else _mlflow_run(client, experiment.experiment_id, run)
         return {} if found is None else _mlflow_logged(client, found.info.run_id)
+
+
+@lru_cache(maxsize=4)
+def _mlflow_client(uri: str) -> Any:
+    """One client per store and process: opening a sqlite store checks its schema, which a sweep that skips
+    hundreds of completed runs would otherwise pay for each."""
+    from mlflow import MlflowClient
+
+    return MlflowClient(tracking_uri=uri)
 
 
 def _mlflow_run(client: Any, experiment_id: str, run: TrackedRun) -> Any:
@@ -456,10 +467,10 @@ def backfill(cfg: Config, run_dir: Path, final_return: float | None) -> dict[str
     return sent
 
 
-def skip_notice(cfg: Config, run_dir: Path) -> str:
+def skip_notice(cfg: Config, run_dir: Path, status: str) -> str:
     """For a completed run a launch skips: a line naming the selected backends that lack its rows (it finished
-    before they were added) and the command that sends them; "" when none does."""
-    if not selected(cfg):
+    before they were added) and the command that sends them; "" when none does, or the run did not complete."""
+    if status != "completed" or not selected(cfg):
         return ""
     try:
         names = list(lacking(cfg, run_dir))

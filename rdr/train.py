@@ -386,7 +386,8 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
             skipped = skip_reason(stored, config.retry)
             if skipped:
                 directory.discard_hydra_files()
-                print(f"skipped: {directory.path} {skipped}" + tracking.skip_notice(config, directory.path))
+                print(f"skipped: {directory.path} {skipped}"
+                      + tracking.skip_notice(config, directory.path, stored.get("status")))
                 return stored["final_return"] if stored.get("status") == "completed" else math.nan
             # verifies everything a resume reads, before anything is changed
             found = None if config.retry == "restart" else checkpoint.find(directory, identity)
