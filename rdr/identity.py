@@ -15,7 +15,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,7 +60,12 @@ the runs recorded before it had; the analysis reads an absent key as that value.
 
 
 class RunDirectoryConflict(RuntimeError, CompactHydraException):
-    """A run directory, or a checkpoint in it, holds a run of another experiment."""
+    """A run directory, or a checkpoint in it, holds a run of another experiment; `differing` names each key
+    that differs, one line each (for reports that list them without the message around them)."""
+
+    def __init__(self, message: str, differing: Sequence[str] = ()) -> None:
+        super().__init__(message)
+        self.differing = list(differing)
 
 
 def unsegmented_keys() -> list[str]:
@@ -156,7 +161,7 @@ def conflict(what: str, stored: dict, requested: dict, remedy: str) -> RunDirect
     """The refusal of a file that belongs to another experiment, naming every key that differs."""
     lines = difference(stored, requested)
     return RunDirectoryConflict(f"{what} another configuration; nothing was changed.\n  " + "\n  ".join(lines[:20])
-                                + f"\n{remedy}")
+                                + f"\n{remedy}", lines)
 
 
 def check_same_experiment(where: str, stored: dict, requested: dict) -> None:
@@ -170,7 +175,7 @@ def check_same_experiment(where: str, stored: dict, requested: dict) -> None:
             f"{where} holds a run trained on {before}; this launch would continue it on {now}. CPU and CUDA draw "
             f"different random streams, so resuming it there, or counting it as done, would mix two experiments; "
             f"nothing was changed. Rerun with device={before}, or give the {now} runs their own directory "
-            f"(sweep=NAME).")
+            f"(sweep=NAME).", [f"device_type: stored {before!r}, requested {now!r}"])
     recorded = comparable(stored)
     if recorded != requested:
         raise conflict(f"{where} already holds a run of", recorded, requested,

@@ -27,6 +27,7 @@ from rdr.rates import SOURCE as REFERENCE_SOURCE
 from rdr.rates import Rate, reference_rate
 from rdr.records import RESULT, RunDirectory
 from rdr.validation import task_config
+from rdr.wording import plural
 
 NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY = (
     "new", "resume", "completed", "diverged (skipped)", "conflicting config", "running now")
@@ -89,8 +90,7 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
     try:
         stored = directory.check_identity(identity)
     except RunDirectoryConflict as err:
-        lines = str(err).splitlines()  # the first differing key, or the one line of a device-type conflict
-        return CONFLICT, 0, lines[min(1, len(lines) - 1)].strip()
+        return CONFLICT, 0, f"{plural(len(err.differing), 'differing key')}: " + "; ".join(err.differing)
     if is_busy(directory.path):
         return BUSY, 0, "another process trains in it; this job would be refused"
     if skip_reason(stored, retry):
@@ -122,7 +122,7 @@ def measured_rates(run_root: Path) -> dict[tuple[str, str, int], Rate]:
     for key, runs in found.items():
         threads = Counter(t for _, t in runs).most_common(1)[0][0]
         rates[key] = Rate(statistics.median(r for r, _ in runs), threads,
-                          f"measured: median of {len(runs)} completed run(s) under {run_root}")
+                          f"measured: median of {plural(len(runs), 'completed run')} under {run_root}")
     return rates
 
 
@@ -163,7 +163,7 @@ def _hours(value: float | None) -> str:
 def format_plan(plans: list[JobPlan], launcher: str, parallel: int) -> str:
     """One line per job, then totals per state and the launcher's wall-clock estimate."""
     sources: dict[str, int] = {}
-    lines = [f"dry run: {len(plans)} job(s); nothing was run and no directory was created"]
+    lines = [f"dry run: {plural(len(plans), 'job')}; nothing was run and no directory was created"]
     for plan in plans:
         tag = ""
         if plan.rate is not None:
@@ -183,7 +183,7 @@ def format_plan(plans: list[JobPlan], launcher: str, parallel: int) -> str:
             cpu = [p.cpu_hours for p in group]
             cost = f", {_hours(sum(cpu) if None not in cpu else None)} CPU-h" if state in (NEW, RESUME) else ""
             refused = ", would be refused" if state in (CONFLICT, BUSY) else ""
-            lines.append(f"  {state}: {len(group)} job(s){cost}{refused}")
+            lines.append(f"  {state}: {plural(len(group), 'job')}{cost}{refused}")
     running = [p for p in plans if p.runs]
     hours = [p.hours for p in running]
     if None in hours:
@@ -192,5 +192,5 @@ def format_plan(plans: list[JobPlan], launcher: str, parallel: int) -> str:
         wall = "0 h: nothing to run"
     else:  # jobs run `parallel` at a time; no schedule beats the longest job or the total spread evenly
         wall = f"about {max(max(hours), sum(hours) / min(parallel, len(running))):.3g} h wall-clock"
-    lines.append(f"launcher {launcher}, {parallel} job(s) at a time: {len(running)} to run, {wall}")
+    lines.append(f"launcher {launcher}, {plural(parallel, 'job')} at a time: {len(running)} to run, {wall}")
     return "\n".join(lines)

@@ -15,7 +15,7 @@ PACKAGES = ("rdr", "analysis", "hydra_plugins")
 LAYERS = (
     ("foundations: config schema, run identity, tasks, networks, population strategies",
      ("rdr", "rdr.config", "rdr.identity", "rdr.devices", "rdr.rates", "rdr.confhelp", "rdr.hydra_compat",
-      "rdr.envs", "rdr.nets", "rdr.regularizer", "rdr.population")),
+      "rdr.envs", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras")),
     ("storage: the run directory and what a resume reads", ("rdr.records", "rdr.buffer", "rdr.checkpoint")),
     ("analysis: reads run directories, never the training code", ("analysis",)),
     ("methods, and what the loop records or reports", ("rdr.algos", "rdr.selective", "rdr.trajectories",
@@ -25,7 +25,7 @@ LAYERS = (
     ("the run's lifecycle", ("rdr.lifecycle",)),
     ("entry points: launch, sweep, dry run, tuner, loaders, renderer",
      ("rdr.cli", "rdr.hydra_config", "rdr.plan", "rdr.progress", "rdr.runs", "rdr.render", "rdr.tune",
-      "hydra_plugins")),
+      "hydra_plugins", "analysis.cli", "analysis.__main__", "analysis.export")),
 )
 
 
