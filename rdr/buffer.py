@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from rdr.records import atomic_write_bytes, fsync_directory
+from rdr.safeload import load_tensors
 
 CHUNK = 65_536
 STAGE = 4096  # transitions a CUDA buffer stages in pinned host memory
@@ -54,6 +55,7 @@ class ReplayBuffer:
         self._dirty: set[int] = set()  # chunks changed since they were last written
         self._chunks: dict[int, dict] = {}  # chunk -> its file, sha256, bytes and rows in the last save
         self._version = 0
+        self._before_save: tuple[int, dict[int, dict], set[int]] = (0, {}, set())
 
     @property
     def data(self) -> dict[str, Tensor]:
@@ -88,24 +90,38 @@ class ReplayBuffer:
     # ----- checkpoints ---------------------------------------------------------------------------------
     def save(self, directory: Path) -> tuple[dict, list[str]]:
         """Write the changed chunks into `directory`, each fsynced, then the directory; returns the manifest a
-        checkpoint must hold (every chunk's file, SHA-256, bytes and rows) and the names written now."""
+        checkpoint must hold (every chunk's file, SHA-256, bytes and rows) and the names written now. If a write
+        fails (a full disk), the files written so far are removed and the buffer is as before the call."""
         directory.mkdir(parents=True, exist_ok=True)
+        self._before_save = (self._version, dict(self._chunks), set(self._dirty))
         self._version += 1
         written = []
-        for chunk in sorted(self._dirty):
-            lo, hi = chunk * CHUNK, min((chunk + 1) * CHUNK, self.size)
-            name = f"chunk{chunk:05d}.v{self._version}.pt"
-            data = io.BytesIO()
-            torch.save({k: v[lo:hi].cpu().clone() for k, v in self.data.items()}, data)
-            atomic_write_bytes(directory / name, data.getvalue(), sync_directory=False)
-            self._chunks[chunk] = {"file": name, "sha256": hashlib.sha256(data.getbuffer()).hexdigest(),
-                                   "bytes": data.getbuffer().nbytes, "rows": hi - lo}
-            written.append(name)
-            self._dirty.discard(chunk)
-        fsync_directory(directory)
+        try:
+            for chunk in sorted(self._dirty):
+                lo, hi = chunk * CHUNK, min((chunk + 1) * CHUNK, self.size)
+                name = f"chunk{chunk:05d}.v{self._version}.pt"
+                data = io.BytesIO()
+                torch.save({k: v[lo:hi].cpu().clone() for k, v in self.data.items()}, data)
+                written.append(name)
+                atomic_write_bytes(directory / name, data.getvalue(), sync_directory=False)
+                self._chunks[chunk] = {"file": name, "sha256": hashlib.sha256(data.getbuffer()).hexdigest(),
+                                       "bytes": data.getbuffer().nbytes, "rows": hi - lo}
+            fsync_directory(directory)
+        except BaseException:
+            self.discard_save(directory, written)
+            raise
+        self._dirty.clear()
         manifest = {"ptr": self.ptr, "size": self.size, "version": self._version, "chunk_rows": CHUNK,
                     "chunks": {str(c): dict(entry) for c, entry in sorted(self._chunks.items())}}
         return manifest, written
+
+    def discard_save(self, directory: Path, written: list[str]) -> None:
+        """Undo the last `save` whose checkpoint was never committed: remove the chunk files it wrote (no checkpoint
+        names them) and mark their chunks changed again."""
+        for name in written:
+            (directory / name).unlink(missing_ok=True)
+            (directory / f".{name}.tmp").unlink(missing_ok=True)
+        self._version, self._chunks, self._dirty = self._before_save
 
     def load(self, directory: Path, manifest: dict) -> None:
         """Fill the buffer from the chunks of a verified manifest (rdr.checkpoint.verify checked their hashes)."""
@@ -114,10 +130,12 @@ class ReplayBuffer:
         self.ptr, self.size, self._version = int(manifest["ptr"]), int(manifest["size"]), int(manifest["version"])
         self._chunks = {int(c): dict(entry) for c, entry in manifest["chunks"].items()}
         for chunk, entry in self._chunks.items():
-            part = torch.load(directory / entry["file"], map_location="cpu", weights_only=True)
+            part = load_tensors(directory / entry["file"], directory / entry["file"])
             lo = chunk * CHUNK
             for key in self.FIELDS:
                 expected = (entry["rows"], *self.data[key].shape[1:])
+                if not isinstance(part, dict) or not torch.is_tensor(part.get(key)):
+                    raise ValueError(f"{directory / entry['file']}: holds no tensor {key!r}")
                 if tuple(part[key].shape) != expected:
                     raise ValueError(f"{directory / entry['file']}: {key} has shape {tuple(part[key].shape)}, "
                                      f"the checkpoint recorded {expected}")

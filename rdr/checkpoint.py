@@ -7,9 +7,14 @@ Everything a resume reads is verified here, before any state is touched. A run d
     replay/             the replay chunks they name (chunkNNNNN.vK.pt: written once, never changed)
 
 A checkpoint file is one line `RDR-CHECKPOINT 2 sha256=<hash of the rest>`, one line of JSON (the step,
-the run's identity and its hash, and the replay manifest: every chunk's file, SHA-256, byte and row count),
-then the training state as torch.save wrote it. The state holds tensors, numbers, strings and containers
-only and is read with torch.load(weights_only=True), which cannot run code from a tampered file.
+the run's identity and its hash, the replay manifest: every chunk's file, SHA-256, byte and row count, and
+the digests of eval.csv and train.csv as they stood at the step), then the training state as torch.save wrote
+it, a copy of those two logs included. The state holds tensors, numbers, strings, bytes and containers only and
+is read with torch.load(weights_only=True) (rdr/safeload.py), which cannot run code from a tampered file.
+
+A checkpoint is used only once its state has been restored into the run's agent and buffer: a file that
+verifies but cannot be restored (a chunk that does not decode, shapes that changed under the same identity)
+is rejected like a damaged one, and the previous checkpoint is tried.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import math
 import os
 import random
 import warnings
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,8 +37,10 @@ import torch
 from hydra.errors import CompactHydraException
 
 from rdr.buffer import ReplayBuffer
+from rdr.digests import file_sha256, log_digest, log_prefix_problems
 from rdr.identity import RunDirectoryConflict, comparable, conflict, identity_sha256
-from rdr.records import RunDirectory, RunRecordUnreadable, atomic_write_bytes, fsync_directory
+from rdr.records import RunDirectory, RunRecordUnreadable, atomic_write_bytes, fsync_directory, write_durably
+from rdr.safeload import Unreadable, load_tensors
 
 MAGIC = b"RDR-CHECKPOINT 2 sha256="
 FORMAT = 2
@@ -104,6 +111,10 @@ class Damaged(Exception):
     """A checkpoint file, or a replay chunk it names, is not what was written (the reason is the message)."""
 
 
+class RestoreFailed(Exception):
+    """A checkpoint that verified could not be restored into the run's agent and buffer (the cause is chained)."""
+
+
 @dataclass
 class Verified:
     """A checkpoint that passed verification: its file, header (step, identity, replay manifest) and state."""
@@ -112,15 +123,11 @@ class Verified:
     header: dict
     state: dict | None  # None where only the files were checked (verify(..., load_state=False))
     rejected: list[str] = field(default_factory=list)  # newer checkpoints that failed, with the reason
+    restored: Any = None  # what find's `restore` made of it (the lifecycle: the restored trainer)
 
     @property
     def step(self) -> int:
         return int(self.header["step"])
-
-
-def file_sha256(path: Path) -> str:
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def encode(header: dict, state: dict[str, Any]) -> bytes:
@@ -213,9 +220,9 @@ def verify(path: Path, replay_dir: Path, identity: dict, load_state: bool = True
     state = None
     if load_state:
         try:
-            state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
-        except Exception as err:  # the hash matched, so this is a file this code cannot read (another torch?)
-            raise Damaged(f"the training state cannot be decoded: {type(err).__name__}: {err}") from None
+            state = load_tensors(payload, "its training state")
+        except Unreadable as err:  # the hash matched, so this is a file this code cannot read (another torch?)
+            raise Damaged(str(err)) from None
         bad = non_finite(state["agent"], "agent")
         if bad:
             raise Damaged(f"{bad[0]} holds NaN or inf: a checkpoint is only written with finite parameters and "
@@ -223,26 +230,49 @@ def verify(path: Path, replay_dir: Path, identity: dict, load_state: bool = True
     return Verified(path, header, state)
 
 
-def find(run_dir: RunDirectory, identity: dict) -> Verified | None:
-    """The newest checkpoint of the run that passes verification (None if the run has none); raises
-    CheckpointRejected, naming every file and what was wrong with it, if none does."""
-    rejected = []
+def find(run_dir: RunDirectory, identity: dict, restore: Callable[[Verified], Any] | None = None) -> Verified | None:
+    """The newest checkpoint of the run that passes verification and, with `restore`, that `restore(found)` takes
+    (it raises RestoreFailed for a checkpoint this code cannot restore; what it returns is `found.restored`); None
+    if the run has none. Raises CheckpointRejected, naming every file and what was wrong with it, if none does."""
+    rejected, unrestorable = [], False
     for path in (run_dir.checkpoint_path, run_dir.previous_checkpoint_path):
         if not path.exists():
             continue
         try:
             found = verify(path, run_dir.replay_path, identity)
+            found.restored = restore(found) if restore is not None else None
         except Damaged as err:
             rejected.append(f"{path}: {err}")
+            continue
+        except RestoreFailed as err:
+            rejected.append(f"{path}: verified, but cannot be restored into this code's agent and replay buffer "
+                            f"({_cause(err)})")
+            unrestorable = True
             continue
         found.rejected = rejected
         return found
     if not rejected:
         return None
+    remedy = ("The code differs from the one that wrote them in the shapes of the run's state, under the same "
+              "identity: rerun with the code that wrote them (result.json's git_commit), or " if unrestorable else
+              "Restore these files from a backup, or ")
     raise CheckpointRejected(
         f"no checkpoint of {run_dir.path} passed verification; nothing was changed.\n  " + "\n  ".join(rejected)
-        + "\nRestore these files from a backup, or rerun with retry=restart to discard them and start this run "
-        "again from step 0.")
+        + f"\n{remedy}rerun with retry=restart to discard them and start this run again from step 0.")
+
+
+def _cause(err: RestoreFailed) -> str:
+    """The first two lines of what made a restore fail (torch names the mismatched parameter on the second)."""
+    cause = err.__cause__ or err
+    lines = [line.strip() for line in str(cause).strip().splitlines() if line.strip()][:2]
+    return f"{type(cause).__name__}: {' '.join(lines)[:400]}"
+
+
+def logs_of(state: dict) -> dict[str, bytes] | None:
+    """The copy of eval.csv and train.csv a checkpoint's state carries (as text: torch's safe loader refuses empty
+    bytes); None for a checkpoint written before checkpoints carried one."""
+    logs = state.get("logs")
+    return None if logs is None else {name: text.encode() for name, text in logs.items()}
 
 
 def set_aside_rejected(run_dir: RunDirectory, found: Verified) -> None:
@@ -265,12 +295,17 @@ def quick_check(run_dir: RunDirectory) -> list[str]:
         stored = run_dir.read_result()
     except RunRecordUnreadable as err:
         return [f"{str(err).splitlines()[0]}: its checkpoint cannot be checked against it"]
-    identity, problems = (stored or {}).get("identity", {}), []
+    identity, problems, usable = (stored or {}).get("identity", {}), [], None
     for path in paths:
         try:
-            verify(path, run_dir.replay_path, identity, load_state=False, hashed=())
+            found = verify(path, run_dir.replay_path, identity, load_state=False, hashed=())
         except (Damaged, RunDirectoryConflict) as err:
             problems.append(f"{path}: {str(err).splitlines()[0]}")
+            continue
+        usable = usable or found
+    if usable is not None:  # the logs the resume would restore from it
+        problems += [f"{line} (a resume restores it from {usable.path.name})"
+                     for line in log_prefix_problems(run_dir.path, usable.header.get("logs", {}), usable.step)]
     return problems
 
 
@@ -291,18 +326,21 @@ def write(run_dir: RunDirectory, buffer: ReplayBuffer, state: dict[str, Any], id
     then does the current checkpoint.pt (if it checks out) become checkpoint.prev.pt and the new file
     checkpoint.pt. Chunks that neither names are deleted last. A crash at any point leaves at least one
     good checkpoint that `find` picks up."""
-    manifest, written = buffer.save(run_dir.replay_path)
+    manifest, written = buffer.save(run_dir.replay_path)  # on failure it removes what it wrote
+    logs = {name: log_digest(text.encode()) for name, text in state.get("logs", {}).items()}
     header = {"format": FORMAT, "step": step, "identity_sha256": identity_sha256(identity), "identity": identity,
-              "replay": manifest}
+              "replay": manifest, "logs": logs}
     tmp = run_dir.path / f".{run_dir.checkpoint_path.name}.tmp"
-    with open(tmp, "wb") as f:
-        f.write(encode(header, state))
-        f.flush()
-        os.fsync(f.fileno())
     try:
-        verify(tmp, run_dir.replay_path, identity, load_state=False, hashed=written)
-    except Damaged as err:
-        raise OSError(f"the checkpoint just written does not verify: {tmp}: {err}") from None
+        write_durably(tmp, encode(header, state))
+        try:
+            verify(tmp, run_dir.replay_path, identity, load_state=False, hashed=written)
+        except Damaged as err:
+            raise OSError(f"the checkpoint just written does not verify: {tmp}: {err}") from None
+    except BaseException:  # a full disk, say: leave nothing that keeps it full, nor chunks no checkpoint names
+        tmp.unlink(missing_ok=True)
+        buffer.discard_save(run_dir.replay_path, written)
+        raise
     current = _good_manifest(run_dir.checkpoint_path, run_dir.replay_path, identity)
     if current is not None:
         os.replace(run_dir.checkpoint_path, run_dir.previous_checkpoint_path)
@@ -316,6 +354,6 @@ def read_agent(path: Path, device: str | torch.device = "cpu") -> dict[str, Any]
     """The agent's state in a checkpoint file, after checking the file's content hash (for rdr.runs)."""
     try:
         _, payload = read(path)
-    except Damaged as err:
+        return load_tensors(payload, path, device)["agent"]
+    except (Damaged, Unreadable, KeyError) as err:
         raise CheckpointRejected(f"{path}: {err}") from None
-    return torch.load(io.BytesIO(payload), map_location=device, weights_only=True)["agent"]

@@ -19,7 +19,7 @@ import signal
 import sys
 import threading
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -28,11 +28,11 @@ import torch
 from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf
 
-from rdr import checkpoint, devices, tracking
+from rdr import checkpoint, devices, digests, tracking
 from rdr.config import Config, run_path
 from rdr.identity import identity_of
 from rdr.records import RunDirectory, provenance
-from rdr.train import Diverged, RowSink, Trainer
+from rdr.train import CheckpointError, Diverged, RowSink, Trainer
 from rdr.validation import ConfigError, validate
 from rdr.wording import plural
 
@@ -129,14 +129,23 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
             skipped = skip_reason(stored, config.retry)
             if skipped:
                 directory.discard_hydra_files()
+                damaged = digests.completed_run_problems(directory.path, stored) if stored["status"] == "completed" \
+                    else []
                 print(f"skipped: {directory.path} {skipped}"
                       + tracking.skip_notice(config, directory.path, stored.get("status")))
+                for line in damaged:
+                    print(f"warning: {line}", file=sys.stderr)
                 return stored["final_return"] if stored.get("status") == "completed" else math.nan
-            # verifies everything a resume reads, before anything is changed
-            found = None if config.retry == "restart" else checkpoint.find(directory, identity)
-            directory.adopt_hydra_files()
             with devices.placed(device, config.jobs_per_gpu) as placed:
-                return _train_in(directory, config, n_actors, placed, identity, found, sinks)
+                def build() -> Trainer:
+                    return _build(directory, config, n_actors, placed, sinks)
+
+                # verifies everything a resume reads, and restores it, before anything is changed
+                found = None if config.retry == "restart" else checkpoint.find(
+                    directory, identity, restore=lambda verified: _restore(build, verified))
+                directory.adopt_hydra_files()
+                return _train_in(directory, config, n_actors, placed, identity, found,
+                                 found.restored if found else build)
     except CompactHydraException:  # busy, another experiment's files, a checkpoint that fails verification
         directory.discard_hydra_files()
         raise
@@ -163,7 +172,7 @@ def seed_everything(seed: int) -> None:
 
 
 def _record(cfg: Config, n_actors: int, device: torch.device, identity: dict,
-            found: checkpoint.Verified | None) -> dict:
+            found: checkpoint.Verified | None, directory: RunDirectory) -> dict:
     """result.json of a run that starts (or resumes) now: status running."""
     record = {"status": "running", "algo": cfg.algo.name, "env": cfg.env.name, "beta": cfg.beta,
               "n_actors": n_actors, "seed": cfg.seed, "sweep": cfg.sweep, "budget": cfg.budget.name,
@@ -172,46 +181,77 @@ def _record(cfg: Config, n_actors: int, device: torch.device, identity: dict,
               "torch_threads": torch.get_num_threads(), **provenance(), "started_at": _now(), "finished_at": None,
               "identity": identity, "config": OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)}
     if found is not None:
-        record["resumed_from"] = {"file": found.path.name, "step": found.step, "rejected": found.rejected}
+        logs = checkpoint.logs_of(found.state)
+        repaired = [] if logs is None else digests.log_repairs(directory.path, logs, found.step, found.path.name)
+        record["resumed_from"] = {"file": found.path.name, "step": found.step, "rejected": found.rejected,
+                                  "repaired": repaired}
     return record
 
 
-def _resume(trainer: Trainer, directory: RunDirectory, found: checkpoint.Verified | None) -> None:
-    """Restore the verified checkpoint and trim the logs to it; without one, clear what an earlier attempt
-    left (retry=restart, or the files of a save that never committed)."""
+def _build(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device,
+           sinks: Sequence[RowSink]) -> Trainer:
+    """A trainer for the run as it starts from step 0 (seeded; it touches no file)."""
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    seed_everything(cfg.seed)
+    return Trainer(cfg, n_actors, device, directory, sinks)
+
+
+def _restore(build: Callable[[], Trainer], found: checkpoint.Verified) -> Trainer:
+    """A trainer restored from a verified checkpoint; RestoreFailed if this code cannot take its state."""
+    trainer = build()
+    try:
+        trainer.restore(found.state, found.header["replay"])
+    except Exception as err:  # a chunk that does not decode, a state dict of other shapes, a missing entry
+        raise checkpoint.RestoreFailed(str(err)) from err
+    return trainer
+
+
+def _resume(directory: RunDirectory, found: checkpoint.Verified | None, record: dict) -> None:
+    """Put the logs to the restored checkpoint's step (from its copy of them; a checkpoint written before
+    checkpoints carried one: trimmed); without a checkpoint, clear what an earlier attempt left (retry=restart,
+    or the files of a save that never committed)."""
     if found is None:
         print(f"run directory: {directory.path}")
         directory.remove_checkpoint()
         directory.eval_log.remove()
         directory.train_log.remove()
         return
-    trainer.restore(found.state, found.header["replay"])
     checkpoint.set_aside_rejected(directory, found)
+    logs = checkpoint.logs_of(found.state)
     for csv_log in (directory.eval_log, directory.train_log):
-        csv_log.trim_after(trainer.progress.step)
-    for line in found.rejected:
+        if logs is None:
+            csv_log.trim_after(found.step)
+        else:
+            csv_log.restore(logs.get(csv_log.name, b""))
+    for line in found.rejected + record["resumed_from"]["repaired"]:
         print(f"warning: {line}", file=sys.stderr)
     fallback = f" (the previous good checkpoint, {found.path.name}; logs trimmed to it)"
-    print(f"resuming {directory.path} from step {trainer.progress.step}"
+    print(f"resuming {directory.path} from step {found.step}"
           + (fallback if found.path != directory.checkpoint_path else ""))
 
 
+class StorageFailed(RuntimeError, CompactHydraException):
+    """A file of the run could not be written (a full disk, a read-only directory, a quota); the message says which,
+    how result.json records the run, and what to do."""
+
+
 def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict,
-              found: checkpoint.Verified | None, sinks: Sequence[RowSink] = ()) -> float:
-    if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)
-    seed_everything(cfg.seed)
-    record = _record(cfg, n_actors, device, identity, found)
+              found: checkpoint.Verified | None, trainer: Trainer | Callable[[], Trainer]) -> float:
+    """Train the run to its budget (`trainer`: restored from `found`, or a factory of a fresh one) and record how it
+    ended."""
+    record = _record(cfg, n_actors, device, identity, found, directory)
     directory.write_result(record)
-    trainer: Trainer | None = None
     with PreemptionGuard() as guard:
         try:
-            trainer = Trainer(cfg, n_actors, device, directory, sinks)
-            _resume(trainer, directory, found)
+            trainer = trainer if isinstance(trainer, Trainer) else trainer()
+            _resume(directory, found, record)
             with tracking.open_trackers(cfg, directory.path, trainer.progress.step) as trackers:
                 trainer.sinks.append(trackers)
+                trainer.on_checkpoint.append(trackers.commit)
                 trainer.train(after_step=guard.check)
                 trackers.summary({"final_return": trainer.final_return()})
+            _complete(directory, cfg, trainer, record)
         except Preempted as stop:
             record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
             _write_final_record(directory, record)
@@ -225,28 +265,50 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             raise
         except BaseException as err:  # KeyboardInterrupt included: the record must say the run did not finish
             status = "diverged" if isinstance(err, Diverged) else "failed"
+            steps = trainer.progress.step if isinstance(trainer, Trainer) else 0
             record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
-                          steps=trainer.progress.step if trainer else 0, finished_at=_now())
-            _write_final_record(directory, record)
+                          steps=steps, finished_at=_now())
+            recorded = _write_final_record(directory, record)
+            if isinstance(err, (OSError, CheckpointError)):
+                raise StorageFailed(_storage_message(directory, err, recorded)) from err
             raise
-    result = trainer.final_return()
-    checkpoint.save(directory.agent_path, trainer.agent.state_dict())
-    record.update(status="completed", final_return=result, steps=trainer.progress.step,
-                  wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
-    directory.write_result(record)
-    if not cfg.keep_checkpoint:
-        directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
+    result = record["final_return"]
     print(f"final return {result:.3f}  ({cfg.algo.name} on {cfg.env.name}, beta={cfg.beta}, "
           f"{plural(n_actors, 'actor')}, seed {cfg.seed})\nrun directory: {directory.path}")
     return result
 
 
-def _write_final_record(directory: RunDirectory, record: dict) -> None:
+def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: dict) -> None:
+    """Write agent.pt and the completed record, which vouches for the files a later command reads."""
+    for csv_log in (directory.eval_log, directory.train_log):
+        if csv_log.repair():
+            print(f"warning: {csv_log.path} was changed while the run ran; rewritten with the rows the run logged",
+                  file=sys.stderr)
+    checkpoint.save(directory.agent_path, trainer.agent.state_dict())
+    record.update(status="completed", final_return=trainer.final_return(), steps=trainer.progress.step,
+                  wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
+    record[digests.FILES_KEY] = digests.vouched_files(directory.path)
+    directory.write_result(record)
+    if not cfg.keep_checkpoint:
+        directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
+
+
+def _storage_message(directory: RunDirectory, err: BaseException, recorded: bool) -> str:
+    where = (f"{directory.result_path} records the run as failed" if recorded else
+             f"{directory.result_path} could not be updated either, so it still says running (`python -m analysis "
+             "status` shows the run as interrupted once its files are stale)")
+    return (f"{err}\n{where}; nothing of the failed write was left behind. Free space (or make {directory.path} "
+            "writable) and rerun the same command: it resumes from the last good checkpoint.")
+
+
+def _write_final_record(directory: RunDirectory, record: dict) -> bool:
     """Record how the run ended; if even that fails (disk full), say so without hiding the first error."""
     try:
         directory.write_result(record)
     except OSError as err:
         print(f"could not update {directory.result_path}: {err}", file=sys.stderr)
+        return False
+    return True
 
 
 def _now() -> str:

@@ -26,6 +26,7 @@ import os
 import platform
 import socket
 import subprocess
+from collections.abc import Iterable
 from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
@@ -70,13 +71,25 @@ def atomic_write_bytes(path: Path, data: bytes, sync_directory: bool = True) -> 
     """Write `data` to a temporary file, fsync it, rename it over `path`; then fsync the directory, unless the
     caller does that once for several files."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+    write_durably(tmp, data, shown=path)
     os.replace(tmp, path)
     if sync_directory:
         fsync_directory(path.parent)
+
+
+def write_durably(path: Path, data: bytes, shown: Path | None = None) -> None:
+    """Write `data` to `path` and fsync it; if that fails (a full disk), remove what was written, so a failed
+    write leaves nothing that keeps the disk full. The error names `shown` (the file the write was for)."""
+    try:
+        with open(path, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException as err:
+        path.unlink(missing_ok=True)
+        if isinstance(err, OSError):  # a failed write or fsync names no file
+            raise OSError(err.errno, err.strerror, str(shown or path)) from None
+        raise
 
 
 def atomic_write_json(path: Path, payload: dict) -> None:
@@ -91,58 +104,104 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+def whole_rows(text: str) -> tuple[list[str] | None, list[list[str]], int]:
+    """A CSV log's header, its whole rows in step order, and how many rows were left out as torn by a crash: a last
+    line without its line end, a row with the wrong number of fields, a step that is not above the row before."""
+    lines = list(csv.reader(io.StringIO(text[: text.rfind("\n") + 1], newline="")))  # whole lines only
+    if not lines:
+        return None, [], 0
+    header, kept = lines[0], []
+    for row in lines[1:]:
+        try:
+            row_step = float(row[0])
+        except (ValueError, IndexError):
+            continue
+        if len(row) == len(header) and math.isfinite(row_step) and (not kept or row_step > float(kept[-1][0])):
+            kept.append(row)
+    return header, kept, len(lines) - 1 - len(kept) + (bool(text) and not text.endswith("\n"))
+
+
+def csv_text(header: list[str], rows: list[list[str]]) -> bytes:
+    """The bytes CsvLog writes for these rows (csv's default dialect: \\r\\n line ends, minimal quoting)."""
+    out = io.StringIO()
+    csv.writer(out).writerows([header, *rows])
+    return out.getvalue().encode()
+
+
 class CsvLog:
-    """Appends rows to a CSV whose header is fixed by the first row written."""
+    """Appends rows to a CSV whose header is fixed by the first row written. It keeps the bytes the file holds as this
+    run wrote them (`text`): a checkpoint carries them, a completed run's record vouches for them, and `repair` puts
+    them back if the file was changed under the run."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self.columns: list[str] | None = None
+        self.text = b""
         if path.exists() and path.stat().st_size > 0:
+            self.text = path.read_bytes()
             with open(path, newline="") as f:
                 self.columns = next(csv.reader(f), None)
 
+    @property
+    def name(self) -> str:
+        return self.path.name
+
     def write(self, row: dict[str, Any]) -> None:
         """Append one row (with the header, if the file is new) and fsync it: a row, once written, survives a
-        power loss; a crash mid-append can leave a torn last row, which `trim_after` drops on resume."""
+        power loss; a crash mid-append can leave a torn last row, which a resume drops."""
         new_file = self.columns is None
         if new_file:
             self.columns = list(row)
-        with open(self.path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore")
-            if new_file:
-                writer.writeheader()
-            writer.writerow(row)
-            f.flush()
-            os.fsync(f.fileno())
+        out = io.StringIO()
+        writer = csv.DictWriter(out, fieldnames=self.columns, extrasaction="ignore")
+        if new_file:
+            writer.writeheader()
+        writer.writerow(row)
+        data = out.getvalue().encode()
+        try:
+            with open(self.path, "ab") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as err:  # a full disk: a torn row may be left, which a resume drops
+            raise OSError(err.errno, err.strerror, str(self.path)) from None
+        self.text += data
         if new_file:
             fsync_directory(self.path.parent)
 
     def trim_after(self, step: int) -> None:
-        """Keep the whole rows logged up to `step`: on resume, later rows are recomputed from the checkpoint.
-        A row torn by a crash (no line end, a wrong field count, a step not above the row before) is dropped."""
+        """Keep the whole rows logged up to `step` (see whole_rows): on resume from a checkpoint that carries no copy of
+        the logs (written before checkpoints did), later rows are recomputed."""
         if not self.path.exists():
             return
-        text = self.path.read_bytes().decode(errors="replace")
-        rows = list(csv.reader(io.StringIO(text[: text.rfind("\n") + 1], newline="")))  # whole lines only
-        if not rows:
+        header, rows, _ = whole_rows(self.path.read_bytes().decode(errors="replace"))
+        if header is None:
             self.remove()
             return
-        header, kept = rows[0], []
-        for row in rows[1:]:
-            try:
-                row_step = int(float(row[0]))
-            except (ValueError, IndexError):
-                continue
-            if len(row) == len(header) and row_step <= step and (not kept or row_step > int(float(kept[-1][0]))):
-                kept.append(row)
-        out = io.StringIO()
-        csv.writer(out).writerows([header, *kept])
-        atomic_write_bytes(self.path, out.getvalue().encode())
-        self.columns = header
+        self.restore(csv_text(header, [row for row in rows if float(row[0]) <= step]))
+
+    def restore(self, text: bytes) -> None:
+        """Make the file hold exactly `text` (a checkpoint's copy of the log), written atomically."""
+        if not text:
+            self.remove()
+            return
+        atomic_write_bytes(self.path, text)
+        self.text = text
+        self.columns = next(csv.reader(io.StringIO(text.decode())), None)
+
+    def repair(self) -> bool:
+        """Put back what this run wrote if the file no longer holds it (lost, cut or edited under the run); whether
+        it had to."""
+        on_disk = self.path.read_bytes() if self.path.exists() else b""
+        if on_disk == self.text:
+            return False
+        self.restore(self.text)
+        return True
 
     def remove(self) -> None:
         self.path.unlink(missing_ok=True)
         self.columns = None
+        self.text = b""
 
 
 def package_versions() -> dict[str, str]:
@@ -202,6 +261,47 @@ _RECORD_REMEDY = ("Restore it from a backup, or move it away: the run then resum
                   "again).")
 
 
+RECORD_KEYS = ("status", "algo", "env", "beta", "n_actors", "seed", "steps", "total_steps", "identity")
+"""The keys of result.json that some reader needs, in every record (the lifecycle, the dry run, the analysis)."""
+COMPLETED_KEYS = ("final_return",)  # and in the record of a completed run
+
+
+def record_problem(stored: Any) -> str | None:
+    """What makes a parsed result.json unusable as a run record (None: nothing)."""
+    if not isinstance(stored, dict) or not isinstance(stored.get("identity"), dict):
+        return "holds no run identity"
+    required = RECORD_KEYS + (COMPLETED_KEYS if stored.get("status") == "completed" else ())
+    missing = [key for key in required if key not in stored]
+    if missing:
+        return f"lacks {', '.join(missing)}, which every {stored.get('status', 'run')!s} record holds"
+    final = stored.get("final_return")
+    if stored["status"] == "completed" and not (final is None or isinstance(final, (int, float))):
+        return f"holds final_return={final!r}, not a number"
+    return None
+
+
+def run_dirs_under(roots: Iterable[str | os.PathLike]) -> list[Path]:
+    """Every directory at or below `roots` that holds result.json, following symbolic links (a run directory, or a
+    folder above it, linked to other storage is a run like any other) and each real directory once: where links
+    make two paths to one run, the first path in sorted order is kept."""
+    found: dict[tuple[int, int], Path] = {}
+    for root in roots:
+        root = Path(root)
+        if not root.is_dir():
+            continue
+        seen: set[tuple[int, int]] = set()
+        for folder, subfolders, files in os.walk(root, followlinks=True):
+            info = os.stat(folder)
+            if (info.st_dev, info.st_ino) in seen:  # a link back up the tree: do not walk it again
+                subfolders.clear()
+                continue
+            seen.add((info.st_dev, info.st_ino))
+            subfolders.sort()
+            if RESULT in files:
+                found.setdefault((info.st_dev, info.st_ino), Path(folder))
+    return sorted(found.values())
+
+
 class RunDirectory:
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
@@ -222,9 +322,9 @@ class RunDirectory:
             raise RunRecordUnreadable(
                 f"{self.result_path} cannot be read as a run record ({err}); nothing was changed.\n"
                 f"{_RECORD_REMEDY}") from None
-        if not isinstance(stored, dict) or not isinstance(stored.get("identity"), dict):
-            raise RunRecordUnreadable(f"{self.result_path} holds no run identity; nothing was changed.\n"
-                                      f"{_RECORD_REMEDY}")
+        problem = record_problem(stored)
+        if problem:
+            raise RunRecordUnreadable(f"{self.result_path} {problem}; nothing was changed.\n{_RECORD_REMEDY}")
         return stored
 
     def check_identity(self, identity: dict) -> dict | None:

@@ -6,13 +6,18 @@ each row of train.csv and eval.csv after it is written there, with the env step 
 `problems(cfg)` names a missing extra or an unwritable tracking directory before anything runs. A backend
 that fails mid-run logs one warning and is dropped; the run goes on and the CSV files stay complete.
 
-One tracker run per run directory, found again when the run resumes or is requeued:
-  tensorboard  event files in the run directory; on resume `purge_step` hides the points logged after the
-               checkpoint, so the curves have no duplicated or orphaned points.
+One tracker run per run directory, found again when the run resumes or is requeued, holding each step once
+with the values of the attempt that logged it to the CSV files:
+  tensorboard  event files in the run directory, every row flushed as it is logged; on resume `purge_step` hides
+               the points logged after the checkpoint, so the curves have no duplicated or orphaned points.
   wandb        the run id is a hash of the run directory, with resume="allow"; finish() at the end of every
                job, so launcher workers that run several jobs never mix two runs.
   mlflow       a run tagged rdr.run_dir=<run directory> in the experiment named after the sweep; on resume it
-               is reopened and only rows past its last logged step are added. params = the resolved config.
+               is reopened. params = the resolved config.
+W&B and MLflow cannot take back a point, so they are `deferred`: a row reaches them once a checkpoint commits it
+(or the run ends completed or pruned); rows logged after the last checkpoint by an attempt that dies are never
+sent, and the next attempt recomputes them. Opening a deferred backend first sends the CSV rows past what it
+holds (`held`) up to the checkpoint: the rows a killed attempt had committed but the backend had not saved.
 """
 
 from __future__ import annotations
@@ -59,11 +64,13 @@ class TrackedRun:
 
 
 class Backend(Protocol):
+    deferred: bool  # rows reach it only once a checkpoint (or the run's end) commits them
+
     def log(self, kind: str, row: dict[str, float]) -> None: ...
 
     def summary(self, values: dict[str, float]) -> None: ...
 
-    def close(self, status: str) -> None: ...  # status: completed, failed or interrupted
+    def close(self, status: str) -> None: ...  # status: completed, pruned, failed or interrupted
 
     @staticmethod
     def held(options: Any, run: TrackedRun) -> dict[str, int]: ...  # the last step of each kind of row it holds
@@ -139,6 +146,8 @@ def mlflow_params(config: dict[str, Any]) -> dict[str, str]:
 
 # ----- the backends -----------------------------------------------------------------------------------
 class TensorBoard:
+    deferred = False  # purge_step hides what a dead attempt logged past the checkpoint
+
     def __init__(self, options: TensorBoardConfig, run: TrackedRun) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
@@ -193,12 +202,16 @@ def wandb_id(run_dir: Path) -> str:
 
 
 WANDB_SAVED = ".wandb_saved_through"  # in the run directory: the last step a finished W&B attempt holds
+WANDB_CLOSE_WAIT_S = 120.0  # at most this long for W&B's service to write an offline run's file after finish()
 
 
 class Wandb:
-    """W&B writes an attempt's rows to disk (offline) or the server (online) when the run finishes: a hard kill
-    (SIGKILL, the OOM killer) loses them. So every clean finish notes the last step it logged, and the next
-    attempt first logs again the CSV rows from past that step to its checkpoint."""
+    """W&B's service writes an attempt's rows to its offline file (or the server) in batches, so a hard kill
+    (SIGKILL, the OOM killer) loses the last ones. What an offline run holds is read back from its files
+    (`held`); every clean finish also notes the last step it logged (`.wandb_saved_through`), which is all an
+    online run has to go on."""
+
+    deferred = True
 
     def __init__(self, options: WandbConfig, run: TrackedRun) -> None:
         import wandb
@@ -211,14 +224,13 @@ class Wandb:
         self.run.define_metric("env_step")
         for kind in ("train", "eval"):
             self.run.define_metric(f"{kind}/*", step_metric="env_step")
+        self.offline = options.mode == "offline"
         self.marker = run.path / WANDB_SAVED
-        self.last_step = saved = int(self.marker.read_text()) if self.marker.is_file() else 0
-        for kind, row in csv_rows(run.path, after=saved, through=run.resume_step):
-            self.log(kind, row)
+        self.last_step = int(self.marker.read_text()) if self.marker.is_file() else 0
 
     def log(self, kind: str, row: dict[str, float]) -> None:
         self.run.log({"env_step": row["step"], **{f"{kind}/{k}": v for k, v in row.items() if k != "step"}})
-        self.last_step = int(row["step"])
+        self.last_step = max(self.last_step, int(row["step"]))
 
     def summary(self, values: dict[str, float]) -> None:
         self.run.summary.update(values)
@@ -226,37 +238,100 @@ class Wandb:
     def close(self, status: str) -> None:
         if status == "interrupted":
             self.run.mark_preempting()
-        self.run.finish(exit_code=0 if status == "completed" else 1)
+        if status == "pruned":
+            self.run.tags = (*(self.run.tags or ()), "pruned")
+        sync_file = Path(self.run.settings.sync_file)
+        self.run.finish(exit_code=0 if status in ("completed", "pruned") else 1)
+        # finish() returns before W&B's service has written an offline run's file (measured under load: only its
+        # 7-byte header when read at once); the note below must not claim rows the file does not hold yet.
+        if self.offline and not _wait_for_exit_record(sync_file, WANDB_CLOSE_WAIT_S):
+            log.warning("logger=wandb: %s was not complete %.0f s after the run finished; its rows are counted "
+                        "again from the file when the run resumes", sync_file, WANDB_CLOSE_WAIT_S)
+            return
         self.marker.write_text(str(self.last_step))
 
     @staticmethod
     def held(options: WandbConfig, run: TrackedRun) -> dict[str, int]:
-        """Every row up to the step a finished attempt noted (rows are logged in step order)."""
+        """Offline: the last step of each kind of row the run's offline files hold. Online: every row up to the step
+        a finished attempt noted (rows are logged in step order)."""
+        if options.mode == "offline":
+            root = Path(options.dir or run.path) / "wandb"
+            files = root.glob(f"offline-run-*-{wandb_id(run.path)}*/run-{wandb_id(run.path)}.wandb")
+            return _last_steps((key, step) for path in files for key, step in wandb_history_points(path))
         marker = run.path / WANDB_SAVED
         step = int(marker.read_text()) if marker.is_file() else 0
         return {"train": step, "eval": step}
 
 
-def csv_rows(run_dir: Path, after: int, through: int) -> list[tuple[str, dict[str, float]]]:
-    """The rows of train.csv and eval.csv with after < step <= through, in step order (train before eval)."""
+WANDB_BLOCK = 32768  # W&B's run files use LevelDB's log format: 32 KiB blocks of records with 7-byte headers
+WANDB_FULL, WANDB_LAST = 1, 4  # record types: a whole record, the last fragment of one
+
+
+def wandb_records(path: Path) -> Iterator[Any]:
+    """The protobuf records of a W&B run file, in order; a record cut short (a killed writer) ends the file."""
+    from wandb.proto.wandb_internal_pb2 import Record
+
+    data, pos, parts = path.read_bytes(), 7, b""  # the file starts with a 7-byte header of its own
+    while pos + 7 <= len(data):
+        if WANDB_BLOCK - pos % WANDB_BLOCK < 7:  # a block's tail too short for a header is padding
+            pos += WANDB_BLOCK - pos % WANDB_BLOCK
+            continue
+        length, kind = int.from_bytes(data[pos + 4:pos + 6], "little"), data[pos + 6]
+        if pos + 7 + length > len(data):
+            return
+        parts += data[pos + 7:pos + 7 + length]
+        pos += 7 + length
+        if kind in (WANDB_FULL, WANDB_LAST):
+            yield Record.FromString(parts)
+            parts = b""
+
+
+def wandb_history_points(path: Path) -> Iterator[tuple[str, int]]:
+    """(key, env_step) of every train/ and eval/ value the W&B run file holds."""
+    for record in wandb_records(path):
+        if record.HasField("history"):
+            items = {item.key or "/".join(item.nested_key): item.value_json for item in record.history.item}
+            if "env_step" in items:
+                step = int(float(items["env_step"]))
+                yield from ((key, step) for key in items if key.startswith(("train/", "eval/")))
+
+
+def _wait_for_exit_record(path: Path, timeout: float) -> bool:
+    """Whether W&B's file at `path` ends with its exit record (it is complete) within `timeout` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if path.is_file() and any(record.HasField("exit") for record in wandb_records(path)):
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+
+
+def csv_rows(run_dir: Path, after: int | dict[str, int], through: float) -> list[tuple[str, dict[str, float]]]:
+    """The rows of train.csv and eval.csv with after < step <= through (`after` per kind, or one for both), in step
+    order (train before eval)."""
     rows = []
     for kind in ("train", "eval"):
         path = run_dir / f"{kind}.csv"
+        first = after.get(kind, -1) if isinstance(after, dict) else after
         if path.is_file():
             with open(path, newline="") as f:
                 for line in csv.DictReader(f):
                     row = {k: float(v) if v != "" else math.nan for k, v in line.items()}
-                    if after < row["step"] <= through:
+                    if first < row["step"] <= through:
                         rows.append((kind, row))
     return sorted(rows, key=lambda item: item[1]["step"])
 
 
-MLFLOW_STATUS = {"completed": "FINISHED", "failed": "FAILED", "interrupted": "KILLED"}
+MLFLOW_STATUS = {"completed": "FINISHED", "pruned": "KILLED", "failed": "FAILED", "interrupted": "KILLED"}
+MLFLOW_STATUS_TAG = "rdr.status"  # the run's own word for how it ended (MLflow has no "pruned")
 MLFLOW_RUN_TAG = "rdr.run_dir"
 MLFLOW_PARAMS_PER_CALL = 100  # MLflow's limit for one log_batch
 
 
 class Mlflow:
+    deferred = True  # a metric point cannot be taken back
+
     def __init__(self, options: MlflowConfig, run: TrackedRun) -> None:
         from mlflow import MlflowClient
         from mlflow.entities import Param
@@ -287,15 +362,11 @@ class Mlflow:
                 params = [Param(k, v) for k, v in mlflow_params(run.config).items()]
                 for start in range(0, len(params), MLFLOW_PARAMS_PER_CALL):
                     self.client.log_batch(self.run_id, params=params[start:start + MLFLOW_PARAMS_PER_CALL])
-            # Rows an earlier attempt logged past the checkpoint are recomputed identically on resume: skip them.
-            self.logged = _mlflow_logged(self.client, self.run_id)
 
     def log(self, kind: str, row: dict[str, float]) -> None:
         from mlflow.entities import Metric
 
         step = int(row["step"])
-        if step <= self.logged[kind]:
-            return
         now = int(time.time() * 1000)
         metrics = [Metric(f"{kind}/{k}", float(v), now, step) for k, v in row.items() if k != "step"]
         with self.lock():
@@ -308,6 +379,7 @@ class Mlflow:
 
     def close(self, status: str) -> None:
         with self.lock():
+            self.client.set_tag(self.run_id, MLFLOW_STATUS_TAG, status)
             self.client.set_terminated(self.run_id, MLFLOW_STATUS[status])
 
     @staticmethod
@@ -364,14 +436,34 @@ BACKENDS = {"tensorboard": TensorBoard, "wandb": Wandb, "mlflow": Mlflow}
 
 
 # ----- the sink -------------------------------------------------------------------------------------
-class Trackers:
-    """The open backends as one RowSink; a context manager that closes them however the run ends."""
+FINAL = ("completed", "pruned")  # how a run ends for good: every row it logged is final, committed or not
 
-    def __init__(self, backends: dict[str, Backend]) -> None:
+
+class Trackers:
+    """The open backends as one RowSink; a context manager that closes them however the run ends. A deferred
+    backend gets a row once `commit(step)` (a checkpoint) covers it, and only a row past what it held when opened."""
+
+    def __init__(self, backends: dict[str, Backend], held: dict[str, dict[str, int]] | None = None) -> None:
         self.backends = backends
+        self.held = held or {}
+        self.pending: list[tuple[str, dict[str, float]]] = []
 
     def __call__(self, kind: str, row: dict[str, float]) -> None:
+        if any(backend.deferred for backend in self.backends.values()):
+            self.pending.append((kind, row))
+        self._send(kind, row, deferred=False)
+
+    def commit(self, step: float) -> None:
+        """Send the deferred backends the rows up to `step`, which a checkpoint now holds."""
+        ready = [item for item in self.pending if item[1]["step"] <= step]
+        self.pending = [item for item in self.pending if item[1]["step"] > step]
+        for kind, row in ready:
+            self._send(kind, row, deferred=True)
+
+    def _send(self, kind: str, row: dict[str, float], deferred: bool) -> None:
         for name, backend in list(self.backends.items()):
+            if backend.deferred != deferred or row["step"] <= self.held.get(name, {}).get(kind, -1):
+                continue
             try:
                 backend.log(kind, row)
             except Exception as err:  # a tracker never stops the run: the CSV files hold every row
@@ -395,8 +487,9 @@ class Trackers:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
-        # Preemption, Ctrl-C and SystemExit are BaseExceptions: the run stops and resumes later.
-        status = "completed" if exc is None else "failed" if isinstance(exc, Exception) else "interrupted"
+        status = run_status(exc)
+        if status in FINAL:
+            self.commit(math.inf)
         for name, backend in list(self.backends.items()):
             try:
                 backend.close(status)
@@ -405,17 +498,35 @@ class Trackers:
         self.backends.clear()
 
 
+def run_status(exc: BaseException | None) -> str:
+    """How a run that ended with `exc` closes its tracker runs: completed; the status an exception carries (StopRun:
+    pruned); interrupted for preemption, Ctrl-C and SystemExit (BaseExceptions: the run stops and resumes later);
+    failed for any other error."""
+    if exc is None:
+        return "completed"
+    carried = getattr(exc, "status", None)
+    if isinstance(carried, str) and carried in MLFLOW_STATUS:
+        return carried
+    return "failed" if isinstance(exc, Exception) else "interrupted"
+
+
 def open_trackers(cfg: Config, run_dir: Path, resume_step: int) -> Trackers:
-    """Open every selected backend for the run in `run_dir` (resuming from `resume_step`). Opening is not
-    forgiven: a backend that cannot start fails the run before its first step, naming the backend."""
+    """Open every selected backend for the run in `run_dir` (resuming from `resume_step`); a deferred one first gets
+    the CSV rows up to the checkpoint that it lacks. Opening is not forgiven: a backend that cannot start fails the
+    run before its first step, naming the backend."""
     run = tracked_run(cfg, run_dir, resume_step)
     trackers = Trackers({})
     for name in selected(cfg):
+        options, cls = getattr(cfg.logger, name), BACKENDS[name]
         try:
-            trackers.backends[name] = BACKENDS[name](getattr(cfg.logger, name), run)
+            held = cls.held(options, run) if cls.deferred else {"train": resume_step, "eval": resume_step}
+            trackers.backends[name] = backend = cls(options, run)
+            for kind, row in csv_rows(run_dir, after=held, through=resume_step):
+                backend.log(kind, row)
         except Exception as err:
             trackers.__exit__(type(err), err, None)
             raise TrackingError(f"logger={name}: could not start ({type(err).__name__}: {err})") from err
+        trackers.held[name] = {kind: max(held.get(kind, -1), resume_step) for kind in ("train", "eval")}
     return trackers
 
 
@@ -448,11 +559,14 @@ def backfill(cfg: Config, run_dir: Path, final_return: float | None) -> dict[str
     for name, held in lacking(cfg, run_dir).items():
         rows = csv_rows(run_dir, after=-1, through=math.inf)
         start = max(0, min(held.get(kind, 0) for kind in {kind for kind, _ in rows}))
-        backend = BACKENDS[name](getattr(cfg.logger, name), tracked_run(cfg, run_dir, resume_step=start))
+        cls = BACKENDS[name]
+        backend = cls(getattr(cfg.logger, name), tracked_run(cfg, run_dir, resume_step=start))
+        # TensorBoard hides its points past `start` and gets them again; W&B and MLflow cannot take a point back
+        after = held if cls.deferred else {"train": start, "eval": start}
         status = "failed"
         try:  # unlike a live run's Trackers, an error here is the command's error: it propagates
             for kind, row in rows:
-                if row["step"] > start:
+                if row["step"] > after.get(kind, -1):
                     backend.log(kind, row)
             if final_return is not None:
                 backend.summary({"final_return": final_return})

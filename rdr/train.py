@@ -9,6 +9,7 @@ either: deciding whether to train, resume or skip, and recording how the run end
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -83,6 +84,7 @@ class Trainer:
                  sinks: Sequence[RowSink] = ()) -> None:
         self.cfg, self.budget, self.run_dir, self.device = cfg, cfg.budget, run_dir, device
         self.sinks = list(sinks)
+        self.on_checkpoint: list[Callable[[int], None]] = []  # told the step of every committed checkpoint
         self.env = make_run_env(cfg, cfg.seed)
         self.eval_env = make_run_env(cfg, cfg.seed + 100)
         spec = env_spec(self.env)
@@ -106,10 +108,11 @@ class Trainer:
                 "rng": checkpoint.rng_states(self.device), "env": checkpoint.env_rng_state(self.env),
                 "env_state": env_state(self.env), "eval_env": checkpoint.env_rng_state(self.eval_env),
                 "progress": vars(p).copy(), "eval_rows": [list(r) for r in self.eval_rows],
-                "diversity_states": self.diversity_states, "obs": torch.as_tensor(self.obs)}
+                "diversity_states": self.diversity_states, "obs": torch.as_tensor(self.obs),
+                "logs": {log.name: log.text.decode() for log in (self.run_dir.eval_log, self.run_dir.train_log)}}
 
     def restore(self, state: dict, replay_manifest: dict) -> None:
-        """Load a checkpoint that rdr.checkpoint.verify passed."""
+        """Load a checkpoint that rdr.checkpoint.verify passed (its copy of the logs is the lifecycle's to write)."""
         self.agent.load_state_dict(state["agent"])
         self.buffer.load(self.run_dir.replay_path, replay_manifest)
         checkpoint.restore_rng_states(state["rng"], self.device)
@@ -127,13 +130,20 @@ class Trainer:
         """Write the whole state; the replay chunks first, then checkpoint.pt, which commits them and keeps the
         previous checkpoint as checkpoint.prev.pt (rdr.checkpoint.write).
 
-        Any failure (disk full, read-only directory) leaves the previous checkpoint intact."""
+        Any failure (disk full, read-only directory) leaves the previous checkpoint intact, and no file of the
+        failed save behind. A log changed under the run is put back first, so the checkpoint carries what it logged."""
         self.check_finite()
         try:
+            for log in (self.run_dir.eval_log, self.run_dir.train_log):
+                if log.repair():
+                    print(f"warning: {log.path} was changed while the run ran; rewritten with the rows the run "
+                          "logged", file=sys.stderr)
             checkpoint.write(self.run_dir, self.buffer, self.state(), self.identity, self.progress.step)
         except OSError as err:
-            raise CheckpointError(f"could not write the checkpoint in {self.run_dir.path}: {err}; "
-                                  f"the previous checkpoint is intact") from err
+            raise CheckpointError(f"could not write the checkpoint at step {self.progress.step} in "
+                                  f"{self.run_dir.path}: {err}; the previous checkpoint is intact") from err
+        for listener in self.on_checkpoint:
+            listener(self.progress.step)
 
     # ----- the loop ---------------------------------------------------------------------------------
     def train(self, after_step: Callable[[Trainer], None] | None = None) -> None:
@@ -208,10 +218,17 @@ class Trainer:
         self.emit("eval", row)
 
     def emit(self, kind: str, row: dict[str, float]) -> None:
-        """Append the row to its CSV, then hand it to every sink."""
+        """Append the row to its CSV, then hand it to every sink; a sink that raises (the pruner's StopRun) does so
+        after the others have the row too."""
         (self.run_dir.eval_log if kind == "eval" else self.run_dir.train_log).write(row)
+        raised = None
         for sink in self.sinks:
-            sink(kind, row)
+            try:
+                sink(kind, row)
+            except Exception as err:
+                raised = raised or err
+        if raised is not None:
+            raise raised
 
     def record_trajectories_if_due(self) -> None:
         """Each actor's and the evaluation policy's trajectory, on fresh envs with their own seeds, so

@@ -17,7 +17,6 @@ import rdr.buffer
 import rdr.lifecycle as lifecycle
 import rdr.train as train
 from rdr import checkpoint
-from rdr.train import CheckpointError
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = ["wall_time_s", "env_steps_per_s"]
@@ -125,7 +124,8 @@ def test_a_failed_checkpoint_write_keeps_the_previous_checkpoint(tiny, tmp_path,
         original(*args)
 
     monkeypatch.setattr(train.checkpoint, "write", fail_on_second)
-    with pytest.raises(CheckpointError, match=f"{error.strerror}; the previous checkpoint is intact"):
+    with pytest.raises(lifecycle.StorageFailed, match=f"(?s)at step 200 .*{error.strerror}; the previous checkpoint "
+                                                      "is intact.*records the run as failed.*rerun the same command"):
         lifecycle.run(cfg, tmp_path)
     record = json.loads((tmp_path / "result.json").read_text())
     assert record["status"] == "failed" and error.strerror in record["error"]

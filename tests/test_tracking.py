@@ -1,9 +1,13 @@
-"""Tracking backends (rdr/tracking.py) with the real libraries: one tiny run that crashes after its second
-checkpoint and is resumed, logging to TensorBoard, W&B (offline) and MLflow at once; every assertion reads it."""
+"""Tracking backends (rdr/tracking.py) with the real libraries: one tiny run killed with SIGKILL after its second
+checkpoint and resumed, logging to TensorBoard, W&B (offline) and MLflow at once; every assertion reads it back
+with the backend's own client: each step once, with the values of the attempt that wrote the CSV files."""
 
+import contextlib
 import json
 import logging
+import os
 import struct
+import subprocess
 import sys
 from pathlib import Path
 
@@ -13,40 +17,45 @@ from helpers import TINY, compose_config
 from hydra.errors import MissingConfigException
 
 import rdr.lifecycle as lifecycle
-import rdr.train as train
 from rdr import tracking
 from rdr.identity import identity_of
 from rdr.validation import ConfigError, validate
 
 ALL = "logger=[csv,tensorboard,wandb,mlflow]"
-CRASH_AT = 260  # train rows every 20 updates: 220 and 240 are logged after the checkpoint at 200, then it crashes
+KILL_AT = 260  # train rows every 20 updates: 220 and 240 are logged after the checkpoint at 200, then SIGKILL
+KILLED_RUN = f"""
+import os, signal, sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from helpers import TINY, compose_config
+import rdr.lifecycle as lifecycle, rdr.train as train
+log_train = train.Trainer.log_train
+def kill_at(self, logs):
+    if self.progress.step >= {KILL_AT}:
+        os.kill(os.getpid(), signal.SIGKILL)  # no handler, no finally, no atexit: as the OOM killer
+    log_train(self, logs)
+train.Trainer.log_train = kill_at
+lifecycle.run(compose_config(*TINY, sys.argv[1], "run_root=" + sys.argv[2], "sweep=trk"), sys.argv[3])
+"""
 
 
-class Crash(RuntimeError):
-    pass
+def wandb_env(monkeypatch, root: Path) -> None:
+    for var in ("WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR"):  # nothing outside the test's directory
+        monkeypatch.setenv(var, str(root / var))
 
 
 @pytest.fixture(scope="module")
 def resumed(tmp_path_factory) -> Path:
-    """The run directory of a run that crashed at step 260 and was resumed from its checkpoint at 200."""
+    """The run directory of a run killed with SIGKILL at step 260 and resumed from its checkpoint at 200."""
     root = tmp_path_factory.mktemp("tracked")
     cfg = lifecycle.to_config(compose_config(*TINY, ALL, f"run_root={root}", "sweep=trk"))
     run_dir = lifecycle.default_run_dir(cfg)
-    original = train.Trainer.log_train
-
-    def crash_at(self, logs):
-        if self.progress.step >= CRASH_AT:
-            raise Crash("injected")
-        original(self, logs)
-
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("WANDB_CONFIG_DIR", str(root / "wandb-config"))  # nothing outside the test's directory
-        mp.setenv("WANDB_CACHE_DIR", str(root / "wandb-cache"))
-        mp.setenv("WANDB_DATA_DIR", str(root / "wandb-data"))
-        mp.setattr(train.Trainer, "log_train", crash_at)
-        with pytest.raises(Crash):
-            lifecycle.run(cfg, run_dir)
-        mp.setattr(train.Trainer, "log_train", original)
+        wandb_env(mp, root)
+        killed = subprocess.run([sys.executable, "-c", KILLED_RUN, ALL, str(root), str(run_dir)],
+                                env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True,
+                                timeout=600)
+        assert killed.returncode == -9, killed.stderr[-2000:]
+        assert max(pd.read_csv(run_dir / "train.csv")["step"]) == 240  # rows past the checkpoint died with it
         lifecycle.run(cfg, run_dir)
     return run_dir
 
@@ -69,7 +78,7 @@ def close(a: set, b: set) -> bool:
 
 def test_the_resumed_run_completed_and_its_csv_has_every_row_once(resumed):
     record = json.loads((resumed / "result.json").read_text())
-    assert record["status"] == "completed"
+    assert record["status"] == "completed" and record["resumed_from"]["step"] == 200
     steps = pd.read_csv(resumed / "train.csv")["step"]
     assert steps.is_unique and set(steps) >= {220, 240, 260}
     assert "logger" not in record["identity"]  # a runtime key: choosing another logger resumes the same run
@@ -114,20 +123,30 @@ def key_of(item) -> str:
     return item.key or "/".join(item.nested_key)
 
 
-def test_wandb_offline_runs_share_one_id_and_hold_the_metrics_and_config(resumed):
-    files = sorted((resumed / "wandb").glob("offline-run-*/run-*.wandb"))
-    assert len(files) == 2 and {f.name for f in files} == {f"run-{tracking.wandb_id(resumed)}.wandb"}
-    points, config = set(), {}
+def wandb_points(files) -> list[tuple[str, int, float]]:
+    """(key, env_step, value) of every train/ and eval/ value in the W&B run files, repeats kept."""
+    points = []
     for file in files:
         for record in wandb_records(file):
             if record.HasField("history"):
                 row = {key_of(item): json.loads(item.value_json) for item in record.history.item}
-                points |= {(k, int(row["env_step"]), float(v)) for k, v in row.items()
-                           if k.startswith(("train/", "eval/"))}
-            elif record.HasField("run"):  # the run record carries the config given to wandb.init
+                points += [(k, int(row["env_step"]), float(v)) for k, v in row.items()
+                           if k.startswith(("train/", "eval/"))]
+    return points
+
+
+def test_wandb_offline_runs_share_one_id_and_hold_the_metrics_and_config(resumed):
+    files = sorted((resumed / "wandb").glob("offline-run-*/run-*.wandb"))
+    assert len(files) == 2 and {f.name for f in files} == {f"run-{tracking.wandb_id(resumed)}.wandb"}
+    config = {}
+    for file in files:
+        for record in wandb_records(file):
+            if record.HasField("run"):  # the run record carries the config given to wandb.init
                 config.update({key_of(item): json.loads(item.value_json) for item in record.run.config.update})
-    # The rows logged after the checkpoint before the crash (220, 240) are logged again: the same values.
-    assert close(points, csv_points(resumed))
+    points = wandb_points(files)
+    # each step once over both attempts' files, with the surviving attempt's values (timing columns included)
+    assert len({(k, step) for k, step, _ in points}) == len(points)
+    assert close(set(points), csv_points(resumed))
     assert config["algo"]["hidden"] == [32, 32] and config["budget"]["total_steps"] == 300
     assert config["sweep"] == "trk"
 
@@ -151,29 +170,36 @@ def test_mlflow_holds_one_run_with_the_metrics_once_and_the_config_as_params(res
 
 
 def test_after_a_hard_kill_wandb_logs_again_the_rows_the_dead_attempt_never_saved(tmp_path, monkeypatch):
-    """A SIGKILLed attempt leaves an empty W&B file; the next attempt logs its rows from the CSV files."""
-    for var in ("WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR"):
-        monkeypatch.setenv(var, str(tmp_path / var))
+    """An attempt that finished at step 40 left its rows in its offline file; the killed attempt after it saved none:
+    the next attempt, resuming from a checkpoint at 80, first logs the rows in (40, 80] from the CSV files, once."""
+    wandb_env(monkeypatch, tmp_path)
+    cfg = lifecycle.to_config(compose_config(*TINY, "logger=[csv,wandb]", f"run_root={tmp_path}", "sweep=trk"))
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     pd.DataFrame({"step": [20, 40, 60, 80], "update": [1, 2, 3, 4], "loss": [0.5, 0.4, 0.3, 0.2]}).to_csv(
         run_dir / "train.csv", index=False)
     pd.DataFrame({"step": [40, 80], "return_mean": [-3.0, -2.0]}).to_csv(run_dir / "eval.csv", index=False)
-    (run_dir / tracking.WANDB_SAVED).write_text("40")  # the attempt before the killed one finished at step 40
-    run = tracking.TrackedRun(run_dir, "run", "run", "trk", tmp_path, resume_step=80, config={"seed": 0})
-    backend = tracking.Wandb(tracking.WandbConfig(), run)
-    backend.close("completed")
+    with tracking.open_trackers(cfg, run_dir, 40):  # the earlier attempt: it logs the rows up to 40 and finishes
+        pass
+    (run_dir / tracking.WANDB_SAVED).unlink()  # W&B's own file is what counts offline
+    with pytest.raises(RuntimeError), tracking.open_trackers(cfg, run_dir, 80) as trackers:
+        trackers("train", {"step": 100, "update": 5, "loss": 0.1})  # not committed by a checkpoint: never sent
+        raise RuntimeError("the attempt fails")
     assert (run_dir / tracking.WANDB_SAVED).read_text() == "80"
-    (file,) = run_dir.glob("wandb/offline-run-*/run-*.wandb")
+    files = sorted(run_dir.glob("wandb/offline-run-*/run-*.wandb"), key=lambda f: f.stat().st_mtime)
     keys = ("env_step", "train/loss", "eval/return_mean")
-    logged = [{key_of(i): json.loads(i.value_json) for i in r.history.item if key_of(i) in keys}
-              for r in wandb_records(file) if r.HasField("history")]
-    assert logged == [{"env_step": 60, "train/loss": 0.3}, {"env_step": 80, "train/loss": 0.2},
-                      {"env_step": 80, "eval/return_mean": -2.0}]
+    logged = [[{key_of(i): json.loads(i.value_json) for i in r.history.item if key_of(i) in keys}
+               for r in wandb_records(file) if r.HasField("history")] for file in files]
+    assert logged == [[{"env_step": 20, "train/loss": 0.5}, {"env_step": 40, "train/loss": 0.4},
+                       {"env_step": 40, "eval/return_mean": -3.0}],
+                      [{"env_step": 60, "train/loss": 0.3}, {"env_step": 80, "train/loss": 0.2},
+                       {"env_step": 80, "eval/return_mean": -2.0}]]
 
 
 # ----- without a run ------------------------------------------------------------------------------------
 class Broken:
+    deferred = False
+
     def __init__(self) -> None:
         self.closed = None
 
@@ -209,12 +235,27 @@ def test_a_backend_failing_mid_run_warns_once_and_the_others_go_on(caplog):
     assert recorder.closed == "completed"
 
 
-@pytest.mark.parametrize(("error", "status"), [(RuntimeError, "failed"), (KeyboardInterrupt, "interrupted")])
-def test_writers_are_closed_with_the_way_the_run_ended(error, status):
-    recorder = Recorder()
-    with pytest.raises(error), tracking.Trackers({"mlflow": recorder}):
-        raise error()
-    assert recorder.closed == status
+class Deferred(Recorder):
+    deferred = True
+
+
+@pytest.mark.parametrize(("error", "status", "sent"), [
+    (RuntimeError, "failed", [20]), (KeyboardInterrupt, "interrupted", [20]), (None, "completed", [20, 40]),
+    (lambda: lifecycle.StopRun("pruned", "below the threshold"), "pruned", [20, 40])])
+def test_writers_are_closed_with_the_way_the_run_ended_and_get_only_committed_rows(error, status, sent):
+    """A deferred backend (W&B, MLflow) gets the rows a checkpoint committed; the rest only if the run ended for good
+    (completed, or pruned: not failed, so the tuner's pruned trials are not counted as crashes)."""
+    recorder, deferred = Recorder(), Deferred()
+    with pytest.raises(BaseException) if error else contextlib.nullcontext(), \
+            tracking.Trackers({"tensorboard": recorder, "mlflow": deferred}) as trackers:
+        trackers("train", {"step": 20})
+        trackers.commit(20)
+        trackers("train", {"step": 40})
+        if error:
+            raise error()
+    assert recorder.closed == deferred.closed == status
+    assert recorder.rows == [("train", 20), ("train", 40)] and [step for _, step in deferred.rows] == sent
+
 
 
 @pytest.mark.parametrize("backend", ["tensorboard", "wandb", "mlflow"])

@@ -1,0 +1,137 @@
+"""What a checkpoint and a completed run's result.json vouch for: the size, SHA-256 and (for eval.csv and train.csv)
+row count of every file a later command reads, and the checks of the files on disk against them.
+
+A checkpoint carries a copy of eval.csv and train.csv as they stood at its step (so a resume restores a log that lost
+rows); a completed run's result.json holds `files`, the digests of eval.csv, train.csv, agent.pt and the trajectory
+files, written in one place (`vouched_files`). The analysis, the skip of a completed run and rdr.runs check them.
+Digests cover whole files, whatever columns eval.csv has. Records written before `files` existed are checked as far
+as their budget allows: eval.csv must hold whole rows at every evaluation step.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+from rdr.records import AGENT, EVAL, TRAIN, whole_rows
+
+TRAJECTORIES = "trajectories"
+FILES_KEY = "files"  # in result.json of a completed run
+RESTORE_REMEDY = ("Restore {file} from a backup, or move {run} away and rerun the run's command to train it again "
+                  "(on the CPU it gives the same result).")
+
+
+def file_sha256(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def log_digest(text: bytes) -> dict[str, Any]:
+    """rows (data lines, the header not counted), bytes and SHA-256 of a CSV log's text."""
+    return {"rows": max(text.count(b"\n") - 1, 0), "bytes": len(text), "sha256": hashlib.sha256(text).hexdigest()}
+
+
+def file_digest(path: Path) -> dict[str, Any]:
+    if path.suffix == ".csv":
+        return log_digest(path.read_bytes())
+    return {"bytes": path.stat().st_size, "sha256": file_sha256(path)}
+
+
+def vouched_files(run_dir: Path) -> dict[str, dict[str, Any]]:
+    """The digests a completed run's record holds, by path relative to the run directory."""
+    paths = [run_dir / EVAL, run_dir / TRAIN, run_dir / AGENT, *sorted((run_dir / TRAJECTORIES).glob("*.npz"))]
+    return {path.relative_to(run_dir).as_posix(): file_digest(path) for path in paths if path.is_file()}
+
+
+def _describe(digest: dict[str, Any]) -> str:
+    rows = f"{digest['rows']} rows, " if "rows" in digest else ""
+    return f"{rows}{digest['bytes']} bytes, sha256 {digest['sha256'][:12]}..."
+
+
+def file_problem(run_dir: Path, name: str, vouched: dict[str, Any]) -> str | None:
+    """What is wrong with the file `name` of the run against the digest its record vouches for (None: nothing)."""
+    path = run_dir / name
+    if not path.is_file():
+        return f"{path} is missing (the run's record vouches for {_describe(vouched)})"
+    found = file_digest(path)
+    if found["sha256"] == vouched["sha256"]:
+        return None
+    return (f"{path} holds {_describe(found)}; the run's record vouches for {_describe(vouched)}: it was cut short "
+            "or changed after the run wrote it")
+
+
+def completed_run_problems(run_dir: Path, record: dict[str, Any]) -> list[str]:
+    """Every file of a completed run that is not what its result.json vouches for, one line each with the remedy;
+    for a record without digests (written before they existed), eval.csv's rows against the run's budget."""
+    vouched = record.get(FILES_KEY)
+    if vouched is None:
+        found = {EVAL: _legacy_eval_problem(run_dir, record)}
+    else:
+        found = {name: file_problem(run_dir, name, digest) for name, digest in vouched.items()}
+    return [f"{problem}. {RESTORE_REMEDY.format(file=name, run=run_dir)}" for name, problem in found.items() if problem]
+
+
+def _legacy_eval_problem(run_dir: Path, record: dict[str, Any]) -> str | None:
+    """eval.csv of a completed run recorded without digests: whole rows at exactly the budget's evaluation steps."""
+    path = run_dir / EVAL
+    if not path.is_file():
+        return f"{path} is missing"
+    budget = record.get("config", {}).get("budget", {})
+    header, rows, torn = whole_rows(path.read_bytes().decode(errors="replace"))
+    steps = [float(row[0]) for row in rows]
+    if "eval_every" in budget and "total_steps" in budget:
+        every, total = int(budget["eval_every"]), int(budget["total_steps"])
+        expected = [float(step) for step in range(every, total + 1, every)]
+        if steps != expected:
+            return (f"{path} holds {len(steps)} whole rows (steps {_steps(steps)}); a completed run of "
+                    f"budget.total_steps={total}, budget.eval_every={every} holds {len(expected)} (steps "
+                    f"{_steps(expected)})" + (f", and {torn} torn rows" if torn else ""))
+    if torn or header is None:
+        return f"{path} holds {torn} torn rows (cut short, or with a wrong field count or step order)"
+    return None
+
+
+def _steps(steps: list[float]) -> str:
+    shown = [f"{s:g}" for s in steps]
+    return ", ".join(shown if len(shown) <= 6 else [*shown[:3], "...", *shown[-2:]]) or "none"
+
+
+def log_repairs(run_dir: Path, logs: dict[str, bytes], step: int, checkpoint_name: str) -> list[str]:
+    """Before a resume restores eval.csv and train.csv from a checkpoint's copy: for each log whose rows up to the
+    checkpoint are not that copy (rows lost, cut or changed; rows after the checkpoint are dropped either way), a
+    line saying what the file held."""
+    lines = []
+    for name, text in logs.items():
+        path = run_dir / name
+        on_disk = path.read_bytes() if path.is_file() else None
+        if on_disk is not None and on_disk.startswith(text):
+            continue
+        vouched = log_digest(text)["rows"]
+        if on_disk is None:
+            held = "was missing"
+        else:
+            _, rows, _ = whole_rows(on_disk.decode(errors="replace"))
+            kept = sum(float(row[0]) <= step for row in rows)
+            held = (f"held {kept} whole rows up to step {step}" + (", which differ from the checkpoint's" if
+                                                                   kept == vouched else ""))
+        lines.append(f"{path} {held}; {checkpoint_name} vouches for {vouched}: restored from {checkpoint_name}")
+    return lines
+
+
+def log_prefix_problems(run_dir: Path, vouched: dict[str, dict[str, Any]], step: int) -> list[str]:
+    """For a checkpoint's log digests: each log whose first rows are not the ones the checkpoint vouches for."""
+    lines = []
+    for name, digest in vouched.items():
+        if not digest["bytes"]:  # the log had not been started at the checkpoint
+            continue
+        path = run_dir / name
+        text = path.read_bytes() if path.is_file() else b""
+        cut = -1
+        for _ in range(digest["rows"] + 1):  # the header and the vouched rows
+            cut = text.find(b"\n", cut + 1)
+            if cut < 0:
+                break
+        if cut < 0 or hashlib.sha256(text[: cut + 1]).hexdigest() != digest["sha256"]:
+            lines.append(f"{path} lost or changed rows up to step {step}: the checkpoint vouches for {digest['rows']}")
+    return lines
