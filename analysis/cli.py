@@ -129,7 +129,7 @@ def _check_out(out: Path) -> None:
 def _load(args: argparse.Namespace) -> RunSet:
     runset = load_runs(args.runs, stale_after_s=60 * args.stale_minutes)
     for line in runset.skipped:
-        print(f"skipped (unreadable): {line}", file=sys.stderr)
+        print(f"skipped (unreadable or damaged): {line}", file=sys.stderr)
     for line in runset.warnings:
         print(f"warning: {line}", file=sys.stderr)
     if not runset.runs:
@@ -261,7 +261,8 @@ def _status(args: argparse.Namespace, runset: RunSet) -> None:
         print(f"note: {grouping.note()}", file=sys.stderr)
     sys.stdout.write(summary.frame_to_markdown(frame))
     totals = ", ".join(f"{frame[s].sum()} {s}" for s in summary.STATUSES)
-    skipped = plural(len(runset.skipped), "unreadable run directory", "unreadable run directories")
+    skipped = plural(len(runset.skipped), "unreadable or damaged run directory",
+                     "unreadable or damaged run directories")
     print(f"\n{plural(len(runset.runs), 'run')}: {totals}; {skipped} skipped")
     eta = summary.eta_line(runset)
     if eta:

@@ -7,6 +7,7 @@ directory names.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import time
@@ -21,6 +22,8 @@ import pandas as pd
 
 from analysis.cells import cell_of, check_uniform, flat_identity
 from analysis.grids import CellKey, describe_cell
+from rdr.digests import completed_run_problems
+from rdr.records import csv_text, record_problem, run_dirs_under, whole_rows
 
 STATUSES = ("completed", "running", "interrupted", "failed", "diverged", "pruned")  # pruned: stopped by rdr.tune
 """"interrupted" is a run whose result.json still says "running" but whose files have not changed for
@@ -32,6 +35,10 @@ _EVAL_REQUIRED = ("step", "return_mean")
 
 class NoRunsError(Exception):
     """No result.json anywhere under the given roots."""
+
+
+class DamagedRun(ValueError):
+    """A completed run whose files are not what its result.json vouches for (cut, changed or missing)."""
 
 
 @dataclass(frozen=True)
@@ -94,9 +101,9 @@ def recompute_final_return(evals: pd.DataFrame, total_steps: int, final_window: 
 
 
 def find_run_dirs(roots: Sequence[Path]) -> list[Path]:
-    """Every directory under ``roots`` (at any depth, roots included) that holds result.json."""
-    found = {p.parent for root in roots for p in Path(root).rglob("result.json")}
-    return sorted(found)
+    """Every directory under ``roots`` (at any depth, roots included) that holds result.json, through symbolic
+    links as training and the sweeper follow them (rdr.records.run_dirs_under)."""
+    return run_dirs_under(roots)
 
 
 def load_runs(roots: Sequence[str | Path], stale_after_s: float = 1800.0, now: float | None = None) -> RunSet:
@@ -129,10 +136,17 @@ def load_runs(roots: Sequence[str | Path], stale_after_s: float = 1800.0, now: f
 def _load_run(path: Path, stale_after_s: float, now: float, flagged: list[str]) -> Run:
     with open(path / "result.json") as f:
         result = json.load(f)
+    problem = record_problem(result)
+    if problem:
+        raise ValueError(f"result.json {problem}")
     status = str(result["status"])
     if status not in STATUSES:
         raise ValueError(f"unknown status {status!r}")
-    evals = _read_evals(path / "eval.csv") if (path / "eval.csv").exists() else None
+    if status == "completed":
+        damaged = completed_run_problems(path, result)
+        if damaged:
+            raise DamagedRun("damaged, left out of every table and figure:\n  " + "\n  ".join(damaged))
+    evals = _read_evals(path / "eval.csv", flagged) if (path / "eval.csv").exists() else None
     if status == "completed" and evals is None:
         raise FileNotFoundError("eval.csv missing in a completed run")
     if status == "running" and now - _last_write(path) > stale_after_s:
@@ -182,11 +196,17 @@ def _final_return(
     return stored
 
 
-def _read_evals(path: Path) -> pd.DataFrame:
-    """Strict: a row with more fields than the header (pandas would silently make them the index) raises."""
+def _read_evals(path: Path, flagged: list[str]) -> pd.DataFrame:
+    """The whole rows of eval.csv (rdr.records.whole_rows): a row torn by a crash, or with a field count other than the
+    header's, is left out and flagged, never read as a point."""
+    header, rows, torn = whole_rows(path.read_bytes().decode(errors="replace"))
+    if header is None:
+        raise ValueError("eval.csv is empty")
+    if torn:
+        flagged.append(f"{path}: {torn} torn row(s) left out (a crash mid-write; a resume drops them too)")
     with warnings.catch_warnings():
         warnings.simplefilter("error", pd.errors.ParserWarning)
-        evals = pd.read_csv(path, index_col=False)
+        evals = pd.read_csv(io.BytesIO(csv_text(header, rows)), index_col=False)
     missing = [c for c in _EVAL_REQUIRED if c not in evals.columns]
     if missing:
         raise ValueError(f"eval.csv lacks columns {missing}")

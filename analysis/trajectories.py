@@ -27,6 +27,7 @@ from analysis.figures import save_figure
 from analysis.grids import env_label, method_label
 from analysis.layout import new_figure
 from analysis.runs import find_run_dirs
+from rdr.digests import read_npz
 
 FORMAT_VERSION = 1  # of rdr/trajectories.py's files
 TRAJECTORY_DIR = "trajectories"
@@ -78,15 +79,15 @@ def load_run(run_dir: Path, step: int | None = None) -> RunTrajectories:
     elif step not in steps:
         raise FileNotFoundError(f"{run_dir} has no trajectories at step {step}; recorded: {steps}")
     result = json.loads((run_dir / "result.json").read_text())
-    with np.load(run_dir / TRAJECTORY_DIR / f"step{step}.npz", allow_pickle=False) as npz:
-        if int(npz["format"]) != FORMAT_VERSION:
-            raise ValueError(f"{run_dir}: trajectory format {int(npz['format'])}, this code reads {FORMAT_VERSION}")
-        return RunTrajectories(
-            path=run_dir, algo=str(result["algo"]), env=str(result["env"]), beta=float(result["beta"]),
-            n_actors=int(result["n_actors"]), seed=int(result["seed"]), step=int(npz["step"]),
-            positions=npz["positions"], lengths=npz["lengths"], returns=npz["returns"],
-            labels=[str(s) for s in npz["labels"]], geometry=json.loads(str(npz["geometry"])),
-        )
+    npz = read_npz(run_dir / TRAJECTORY_DIR / f"step{step}.npz")
+    if int(npz["format"]) != FORMAT_VERSION:
+        raise ValueError(f"{run_dir}: trajectory format {int(npz['format'])}, this code reads {FORMAT_VERSION}")
+    return RunTrajectories(
+        path=run_dir, algo=str(result["algo"]), env=str(result["env"]), beta=float(result["beta"]),
+        n_actors=int(result["n_actors"]), seed=int(result["seed"]), step=int(npz["step"]),
+        positions=npz["positions"], lengths=npz["lengths"], returns=npz["returns"],
+        labels=[str(s) for s in npz["labels"]], geometry=json.loads(str(npz["geometry"])),
+    )
 
 
 def arrange(runs: Sequence[RunTrajectories]) -> list[list[RunTrajectories]]:

@@ -11,10 +11,13 @@ as their budget allows: eval.csv must hold whole rows at every evaluation step.
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 from typing import Any
 
-from rdr.records import AGENT, EVAL, TRAIN, whole_rows
+import numpy as np
+
+from rdr.records import AGENT, EVAL, RESULT, TRAIN, whole_rows
 
 TRAJECTORIES = "trajectories"
 FILES_KEY = "files"  # in result.json of a completed run
@@ -135,3 +138,51 @@ def log_prefix_problems(run_dir: Path, vouched: dict[str, dict[str, Any]], step:
         if cut < 0 or hashlib.sha256(text[: cut + 1]).hexdigest() != digest["sha256"]:
             lines.append(f"{path} lost or changed rows up to step {step}: the checkpoint vouches for {digest['rows']}")
     return lines
+
+
+class NotAsWritten(ValueError):
+    """A file a later command loads (agent.pt, a trajectory file) is not what the run's result.json vouches for."""
+
+
+def check_vouched(path: Path) -> str | None:
+    """Before loading `path` (agent.pt or a trajectory file of a run directory): raise NotAsWritten if the run's
+    completed record vouches for other contents; return a warning where it vouches for nothing (a record written
+    before records held digests, or a run not completed yet), None where the file is as written."""
+    run_dir, name = _run_of(path)
+    try:
+        record = json.loads((run_dir / RESULT).read_text())
+    except (OSError, ValueError):
+        record = {}
+    vouched = record.get(FILES_KEY) if isinstance(record, dict) else None
+    if not isinstance(vouched, dict) or record.get("status") != "completed":
+        return (f"{path} is loaded unverified: {run_dir / RESULT} holds no digest of it (a run not completed, or "
+                "completed before records held digests)")
+    if name not in vouched:
+        raise NotAsWritten(f"{path} is not among the files {run_dir / RESULT} vouches for: it was added after the "
+                           f"run completed. {RESTORE_REMEDY.format(file=name, run=run_dir)}")
+    problem = file_problem(run_dir, name, vouched[name])
+    if problem:
+        raise NotAsWritten(f"{problem}. {RESTORE_REMEDY.format(file=name, run=run_dir)}")
+    return None
+
+
+def _run_of(path: Path) -> tuple[Path, str]:
+    """The run directory holding `path` (agent.pt in it, a trajectory file in its trajectories/) and its name there."""
+    if path.parent.name == TRAJECTORIES:
+        return path.parent.parent, f"{TRAJECTORIES}/{path.name}"
+    return path.parent, path.name
+
+
+def read_npz(path: Path) -> dict[str, Any]:
+    """The arrays of a trajectory file (no pickled objects), checked against the run's record where it vouches for
+    the file; a file that does not decode is an error naming it, never numpy's traceback."""
+    check_vouched(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return {key: npz[key] for key in npz.files}
+    except FileNotFoundError:
+        raise
+    except Exception as err:  # a cut zip (BadZipFile, EOFError), a pickled object (ValueError), ...
+        raise NotAsWritten(f"{path} cannot be read as a trajectory file ({type(err).__name__}: "
+                           f"{str(err).splitlines()[0] if str(err) else 'no detail'}): it was cut short or changed "
+                           "after the run wrote it; rerun the run to write it again") from None

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from rdr import extras
 from rdr.algos import Agent
 from rdr.build import make_run_env
+from rdr.checkpoint import CheckpointRejected
 from rdr.envs import agent_position
 from rdr.runs import load_agent
 from rdr.trajectories import task_geometry
@@ -292,7 +293,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         path, total = render_run(args.run_dir, args.out, args.seed, args.max_steps, args.stride, args.fps, args.size,
                                  progress=not args.no_progress)
-    except (RendererMissing, FileNotFoundError, ValueError) as err:
+    except (RendererMissing, FileNotFoundError, ValueError, CheckpointRejected) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     print(f"wrote {path} (episode return {total:.2f})")

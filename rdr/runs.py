@@ -2,24 +2,27 @@
 
 The config comes from result.json's "config" (the whole resolved config, as training stored it); the
 agent's weights from agent.pt (written when a run completes) or, for an unfinished run, from the
-"agent" entry of checkpoint.pt (after checking its content hash). Both are read with
-torch.load(weights_only=True).
+"agent" entry of checkpoint.pt (after checking its content hash). agent.pt is checked against the digest the
+completed run's result.json holds (a record older than digests: loaded with a warning), and both are read with
+torch.load(weights_only=True) (rdr/safeload.py).
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from rdr import checkpoint
+from rdr import checkpoint, digests
 from rdr.algos import Agent, agent_class
 from rdr.build import env_spec, make_agent, make_run_env
 from rdr.config import Config, actor_count
 from rdr.records import AGENT, CHECKPOINT, RESULT
+from rdr.safeload import load_tensors
 
 
 def load_config(run_dir: str | Path) -> Config:
@@ -61,7 +64,17 @@ def load_agent(run_dir: str | Path, device: str | torch.device = "cpu") -> tuple
     agent = make_agent(cfg, spec, n_actors, device)
     path = agent_file(run_dir)
     if path.name == CHECKPOINT:
-        agent.load_state_dict(checkpoint.read_agent(path, device))
+        state = checkpoint.read_agent(path, device)
     else:
-        agent.load_state_dict(torch.load(path, map_location=device, weights_only=True))
+        unverified = digests.check_vouched(path)
+        if unverified:
+            print(f"warning: {unverified}", file=sys.stderr)
+        state = load_tensors(path, path, device)
+    try:
+        agent.load_state_dict(state)
+    except (RuntimeError, KeyError, TypeError) as err:  # other shapes or entries than this code's agent
+        lines = str(err).strip().splitlines()
+        raise ValueError(f"{path} does not fit the agent this code builds from {Path(run_dir) / RESULT} "
+                         f"({type(err).__name__}: {' '.join(lines[:2])[:300]}): load it with the code that wrote it "
+                         "(result.json's git_commit)") from None
     return cfg, agent

@@ -23,6 +23,7 @@ import torch
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
 from rdr.algos import Agent
+from rdr.digests import read_npz
 from rdr.envs import agent_position
 from rdr.envs.nav2d import _PointNavEnv
 from rdr.records import atomic_write_bytes
@@ -185,8 +186,8 @@ def save_trajectories(path: str | Path, data: dict[str, np.ndarray]) -> Path:
 
 
 def load_trajectories(path: str | Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as npz:
-        data = {key: npz[key] for key in npz.files}
+    """A trajectory file's arrays, checked as every loaded artifact is (rdr.digests.read_npz)."""
+    data = read_npz(Path(path))
     if int(data["format"]) != FORMAT_VERSION:
         raise ValueError(f"{path}: trajectory format {int(data['format'])}, this code reads {FORMAT_VERSION}")
     return data

@@ -15,8 +15,9 @@ PACKAGES = ("rdr", "analysis", "hydra_plugins")
 LAYERS = (
     ("foundations: config schema, run identity, tasks, networks, population strategies",
      ("rdr", "rdr.config", "rdr.identity", "rdr.devices", "rdr.rates", "rdr.confhelp", "rdr.hydra_compat",
-      "rdr.envs", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras")),
-    ("storage: the run directory and what a resume reads", ("rdr.records", "rdr.buffer", "rdr.checkpoint")),
+      "rdr.envs", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras", "rdr.safeload")),
+    ("storage: the run directory and what a resume reads", ("rdr.records", "rdr.digests", "rdr.buffer",
+                                                                  "rdr.checkpoint")),
     ("analysis: reads run directories, never the training code", ("analysis",)),
     ("methods, and what the loop records or reports", ("rdr.algos", "rdr.selective", "rdr.trajectories",
                                                         "rdr.tracking")),

@@ -24,6 +24,7 @@ GOAL_BOX = 0.01  # half-width of the terminal box around the goal
 SURVIVE_REWARD = 0.2
 CTRL_COST = 1e-2
 CONTACT_COST = 1e-4
+FLOOR = 40.0  # half-size of the floor plane in Gymnasium's ant.xml: a goal off it cannot be walked to
 BASE_OBS_DIM = 27  # qpos without torso x, y (13) + qvel (14)
 
 
@@ -49,7 +50,8 @@ class AntNavEnv(AntEnv):
         if not isinstance(obs_include_rel_goal, bool):
             choices = "choose one of [False, True]"
             raise ValueError(f"obs_include_rel_goal={obs_include_rel_goal!r} is not allowed; {choices}")
-        fixed = as_point("goal", goal) if goal is not None else np.array(self.DEFAULT_GOAL)
+        on_floor = ", the floor of ant.xml"
+        fixed = as_point("goal", goal, FLOOR, on_floor) if goal is not None else np.array(self.DEFAULT_GOAL)
         self.task = TaskSource(task_mode, fixed, self._sample_goal, task_seed)
         self.obs_include_rel_goal = obs_include_rel_goal
         super().__init__(

@@ -116,10 +116,9 @@ class Nav2DEnv(_PointNavEnv):
         start: tuple[float, float] | None = None,
     ):
         check_task_options(task_mode, task_seed, goal=goal)
-        fixed = as_point("goal", goal) if goal is not None else np.array(self.DEFAULT_GOAL)
-        start_point = as_point("start", start) if start is not None else None
-        if start_point is not None and np.abs(start_point).max() > self.BOUND:
-            raise ValueError(f"start={start!r} is not allowed; it must lie in [-{self.BOUND}, {self.BOUND}]^2")
+        box = ", the box the position is clipped to"
+        fixed = as_point("goal", goal, self.BOUND, box) if goal is not None else np.array(self.DEFAULT_GOAL)
+        start_point = as_point("start", start, self.BOUND, box) if start is not None else None
         super().__init__(TaskSource(task_mode, fixed, self._sample_goal, task_seed), start=start_point)
 
     @staticmethod

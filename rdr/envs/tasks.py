@@ -25,14 +25,17 @@ def check_choices(choices: Mapping[str, Sequence[Any]], values: Mapping[str, Any
             check_choice(key, values[key], allowed)
 
 
-def as_point(key: str, value: Sequence[float]) -> np.ndarray:
-    """Validate a user-given (x, y) and return it as a float64 array."""
+def as_point(key: str, value: Sequence[float], bound: float | None = None, where: str = "") -> np.ndarray:
+    """Validate a user-given (x, y), inside [-bound, bound]^2 if a bound is given (`where` says what the square is),
+    and return it as a float64 array."""
     try:
         point = np.asarray(list(value), dtype=np.float64)  # list() also unwraps OmegaConf ListConfig
     except (TypeError, ValueError):
         point = np.full(0, np.nan)
     if point.shape != (2,) or not np.isfinite(point).all():
         raise ValueError(f"{key}={value!r} is not allowed; give two finite numbers (x, y)")
+    if bound is not None and np.abs(point).max() > bound:
+        raise ValueError(f"{key}={value!r} is not allowed; it must lie in [-{bound:g}, {bound:g}]^2{where}")
     return point
 
 
