@@ -135,7 +135,8 @@ def _load(args: argparse.Namespace) -> RunSet:
     if not runset.runs:
         one = len(runset.skipped) == 1
         found = "the run directory" if one else f"all {len(runset.skipped)} run directories"
-        raise UsageError(f"{found} under {', '.join(map(str, args.runs))} {'is' if one else 'are'} unreadable")
+        raise UsageError(f"{found} under {', '.join(map(str, args.runs))} {'is' if one else 'are'} unreadable or "
+                         "damaged")
     return runset
 
 

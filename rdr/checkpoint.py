@@ -288,25 +288,31 @@ def quick_check(run_dir: RunDirectory) -> list[str]:
     """What is wrong with the run's checkpoint files, against the identity in its result.json, checked without
     reading the replay chunks' contents (their presence and sizes only): one line per damaged or foreign file.
     For `python -m analysis status`; a resume checks the chunks' hashes too."""
-    paths = [p for p in (run_dir.checkpoint_path, run_dir.previous_checkpoint_path) if p.exists()]
-    if not paths:
+    if not any(p.exists() for p in (run_dir.checkpoint_path, run_dir.previous_checkpoint_path)):
         return []
     try:
         stored = run_dir.read_result()
     except RunRecordUnreadable as err:
         return [f"{str(err).splitlines()[0]}: its checkpoint cannot be checked against it"]
-    identity, problems, usable = (stored or {}).get("identity", {}), [], None
-    for path in paths:
-        try:
-            found = verify(path, run_dir.replay_path, identity, load_state=False, hashed=())
-        except (Damaged, RunDirectoryConflict) as err:
-            problems.append(f"{path}: {str(err).splitlines()[0]}")
-            continue
-        usable = usable or found
+    usable, problems = first_usable(run_dir, (stored or {}).get("identity", {}))
     if usable is not None:  # the logs the resume would restore from it
         problems += [f"{line} (a resume restores it from {usable.path.name})"
                      for line in log_prefix_problems(run_dir.path, usable.header.get("logs", {}), usable.step)]
     return problems
+
+
+def first_usable(run_dir: RunDirectory, identity: dict) -> tuple[Verified | None, list[str]]:
+    """The checkpoint a resume would start from, checked cheaply (its file's hash and identity, the chunks' presence
+    and sizes; not their hashes, nor the state), and one line per newer file that fails, with why."""
+    problems = []
+    for path in (run_dir.checkpoint_path, run_dir.previous_checkpoint_path):
+        if not path.exists():
+            continue
+        try:
+            return verify(path, run_dir.replay_path, identity, load_state=False, hashed=()), problems
+        except (Damaged, RunDirectoryConflict) as err:
+            problems.append(f"{path}: {str(err).splitlines()[0]}")
+    return None, problems
 
 
 def _good_manifest(path: Path, replay_dir: Path, identity: dict) -> dict | None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -72,7 +73,27 @@ def completed_run_problems(run_dir: Path, record: dict[str, Any]) -> list[str]:
         found = {EVAL: _legacy_eval_problem(run_dir, record)}
     else:
         found = {name: file_problem(run_dir, name, digest) for name, digest in vouched.items()}
+        if not found.get(EVAL) and EVAL in vouched:
+            found[RESULT] = _final_return_problem(run_dir, record)
     return [f"{problem}. {RESTORE_REMEDY.format(file=name, run=run_dir)}" for name, problem in found.items() if problem]
+
+
+def _final_return_problem(run_dir: Path, record: dict[str, Any]) -> str | None:
+    """A completed record's final_return against the one its vouched eval.csv gives: the same float, as the loop
+    computed both from the same rows (the CSV keeps every float's digits)."""
+    budget = record.get("config", {}).get("budget", {})
+    if not {"total_steps", "final_window"} <= set(budget):
+        return None
+    header, rows, _ = whole_rows((run_dir / EVAL).read_bytes().decode(errors="replace"))
+    if header is None or "return_mean" not in header:
+        return None
+    column = header.index("return_mean")
+    window = [float(row[column]) for row in rows if float(row[0]) > budget["total_steps"] - budget["final_window"]]
+    recomputed = float(np.mean(window)) if window else math.nan
+    if record["final_return"] == recomputed or (record["final_return"] is None and math.isnan(recomputed)):
+        return None
+    return (f"{run_dir / RESULT} holds final_return={record['final_return']!r}, but its eval.csv gives {recomputed!r}: "
+            "the record was changed after the run wrote it")
 
 
 def _legacy_eval_problem(run_dir: Path, record: dict[str, Any]) -> str | None:

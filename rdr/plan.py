@@ -13,6 +13,7 @@ import fcntl
 import json
 import statistics
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -25,12 +26,12 @@ from rdr.identity import RunDirectoryConflict, identity_of
 from rdr.lifecycle import skip_reason
 from rdr.rates import SOURCE as REFERENCE_SOURCE
 from rdr.rates import Rate, reference_rate
-from rdr.records import RESULT, RunDirectory
+from rdr.records import RESULT, RunDirectory, run_dirs_under
 from rdr.validation import task_config
 from rdr.wording import plural
 
-NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY = (
-    "new", "resume", "completed", "diverged (skipped)", "conflicting config", "running now")
+NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY, REJECTED = (
+    "new", "resume", "completed", "diverged (skipped)", "conflicting config", "running now", "checkpoint rejected")
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,17 @@ def job_dir(cfg: DictConfig) -> Path:
     return (Path(sweep.dir) / str(sweep.subdir)).absolute()
 
 
+def shared_directories(jobs: Sequence[Sequence[str]], configs: Sequence[DictConfig]) -> list[str]:
+    """For each run directory that two or more jobs of one sweep would train in (they differ only in runtime keys,
+    which the directory leaves out), a line naming it and the jobs: launched in parallel the second one would be
+    refused as busy, one after the other it would be skipped as completed with the other's settings."""
+    by_dir: dict[Path, list[str]] = {}
+    for job, cfg in zip(jobs, configs):
+        by_dir.setdefault(job_dir(cfg), []).append(" ".join(job))
+    return [f"  {path}\n" + "".join(f"    {job}\n" for job in shared) for path, shared in by_dir.items()
+            if len(shared) > 1]
+
+
 def is_busy(path: Path) -> bool:
     """Whether another process holds the run's lock now (RunDirectory.lock); creates nothing."""
     lock = path / ".lock"
@@ -99,8 +111,12 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
         return state, int(stored.get("steps") or 0), detail
     if retry == "restart":
         return NEW, 0, "retry=restart: starts again from step 0" if stored is not None else ""
-    if directory.checkpoint_path.exists():
-        return RESUME, checkpoint.peek_step(directory.checkpoint_path), ""
+    if directory.checkpoint_path.exists() or directory.previous_checkpoint_path.exists():
+        usable, rejected = checkpoint.first_usable(directory, identity)
+        if usable is None:
+            return REJECTED, 0, f"{rejected[0]}; rerun with retry=restart to start again from step 0"
+        fallback = f"{rejected[0]}: falls back to {usable.path.name}" if rejected else ""
+        return RESUME, usable.step, fallback
     if stored is not None:
         return NEW, 0, f"restarts: the last attempt ended {stored.get('status')} without a checkpoint"
     return NEW, 0, ""
@@ -110,7 +126,7 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
 def measured_rates(run_root: Path) -> dict[tuple[str, str, int], Rate]:
     """Median env steps/s of the completed runs under run_root, per (algorithm, task, actor count)."""
     found: dict[tuple[str, str, int], list[tuple[float, int]]] = {}
-    for path in run_root.rglob(RESULT) if run_root.is_dir() else ():
+    for path in (folder / RESULT for folder in run_dirs_under([run_root])):
         try:
             result = json.loads(path.read_text())
         except (OSError, ValueError):
@@ -177,12 +193,12 @@ def format_plan(plans: list[JobPlan], launcher: str, parallel: int) -> str:
     lines.append(f"estimates from (reference = {REFERENCE_SOURCE}, rdr/rates.py):")
     lines += [f"  [{number}] {source}" for source, number in sources.items()]
     lines.append("totals:")
-    for state in (NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY):
+    for state in (NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY, REJECTED):
         group = [p for p in plans if p.state == state]
         if group:
             cpu = [p.cpu_hours for p in group]
             cost = f", {_hours(sum(cpu) if None not in cpu else None)} CPU-h" if state in (NEW, RESUME) else ""
-            refused = ", would be refused" if state in (CONFLICT, BUSY) else ""
+            refused = ", would be refused" if state in (CONFLICT, BUSY, REJECTED) else ""
             lines.append(f"  {state}: {plural(len(group), 'job')}{cost}{refused}")
     running = [p for p in plans if p.runs]
     hours = [p.hours for p in running]

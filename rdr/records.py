@@ -34,7 +34,7 @@ from typing import Any
 
 from hydra.errors import CompactHydraException
 
-from rdr.identity import check_same_experiment
+from rdr.identity import check_same_experiment, comparable
 
 RESULT = "result.json"
 EVAL = "eval.csv"
@@ -277,6 +277,29 @@ def record_problem(stored: Any) -> str | None:
     final = stored.get("final_return")
     if stored["status"] == "completed" and not (final is None or isinstance(final, (int, float))):
         return f"holds final_return={final!r}, not a number"
+    return _inconsistency(stored)
+
+
+SUMMARY_KEYS = {"algo": ("algo", "name"), "env": ("env", "name"), "beta": ("beta",), "seed": ("seed",),
+                "n_actors": ("n_actors",), "total_steps": ("budget", "total_steps")}
+"""The top-level keys of result.json that repeat a value of its identity (the analysis groups runs by them)."""
+
+
+def _inconsistency(stored: dict) -> str | None:
+    """Where a record disagrees with itself (a value edited or damaged after it was written): a top-level key
+    against the identity, or the stored config against the identity it was made from."""
+    identity = stored["identity"]
+    for key, where in SUMMARY_KEYS.items():
+        node: Any = identity
+        for part in where:
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is not None and node != stored[key]:
+            return f"says {key}={stored[key]!r} where its identity says {node!r}"
+    config = stored.get("config")
+    if isinstance(config, dict):
+        made_from = {**config, **{key: identity[key] for key in ("n_actors", "device_type") if key in identity}}
+        if comparable(made_from) != comparable(identity):
+            return "holds a config other than the one its identity was made from"
     return None
 
 

@@ -80,6 +80,7 @@ class UnionSweeper(BasicSweeper):
 
     def check_jobs(self, jobs: list[list[str]]) -> list:
         """Every job's composed config, after checking each; raises naming every invalid job."""
+        from rdr.plan import shared_directories
         from rdr.validation import ConfigError, check_composed  # the training side owns what is valid
 
         problems, configs = [], []
@@ -93,6 +94,11 @@ class UnionSweeper(BasicSweeper):
         if problems:
             raise ConfigError(f"{len(problems)} of {len(jobs)} jobs of this sweep are invalid; nothing was run:\n"
                               + "\n".join(problems))
+        shared = shared_directories(jobs, configs)
+        if shared:
+            raise ConfigError("jobs of this sweep differ only in runtime keys (threads, device, logger, ...), so they "
+                              "would train in one run directory; nothing was run:\n" + "".join(shared)
+                              + "Sweep a runtime key in separate launches, or drop it from the sweep.")
         return configs
 
     def print_plan(self, configs: list) -> None:

@@ -1,0 +1,344 @@
+"""The fault catalogue and the outcome rule that tests/test_faults.py applies to a tiny run (issue 23).
+
+A fault damages a copy of a run directory (or the run while it trains: a SIGKILL at a write, a full disk); the
+copy is then rerun. The rule: the rerun gives the exact result of the undamaged run (eval.csv and train.csv
+equal, timing columns aside, the same final return and agent), or it is refused with a message naming a file of
+the run, the directory unchanged; and the remedy the message names (retry=restart, restoring a file from a
+backup, moving result.json away) then leads to the exact result.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import hashlib
+import io
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+import torch
+from helpers import ROOT, assert_states_equal, compose_config
+from hydra.errors import CompactHydraException
+
+import rdr.lifecycle as lifecycle
+from analysis.runs import load_runs
+
+# 120 steps of TD3 on 2DNav-v1 with checkpoints at steps 40 and 80: a second or two in-process.
+MICRO = ["device=cpu", "budget=smoke", "algo=td3", "beta=0", "budget.total_steps=120", "budget.start_steps=40",
+         "budget.eval_every=40", "budget.final_window=40", "budget.eval_episodes=1", "budget.checkpoint_every=40",
+         "budget.log_every=20", "env.max_episode_steps=20", "algo.hidden=[8]", "algo.batch_size=8",
+         "progress=false", "threads=1", "keep_checkpoint=true"]
+TIMING = ("wall_time_s", "env_steps_per_s")
+WRITES = 13  # durable writes and row appends of one micro run (counted by patching both)
+KINDS = ("truncate", "bitflip", "delete", "foreign", "torn_row", "disk_full", "sigkill")
+
+
+def micro(*overrides: str):
+    return compose_config(*MICRO, *overrides)
+
+
+def killed_copy(whole: Path, path: Path) -> Path:
+    """The run as a kill after its step-80 checkpoint leaves it: no agent.pt, result.json still running."""
+    shutil.copytree(whole, path, symlinks=True)
+    (path / "agent.pt").unlink()
+    record = json.loads((path / "result.json").read_text())
+    record.update(status="running", final_return=None, finished_at=None)
+    record.pop("files", None)
+    (path / "result.json").write_text(json.dumps(record, indent=2))
+    return path
+
+
+def run_files(path: Path) -> list[Path]:
+    """Every file of a run directory (the lock aside), in a fixed order."""
+    return sorted(p for p in path.rglob("*") if p.is_file() and p.name != ".lock")
+
+
+def snapshot(path: Path) -> dict[str, str]:
+    return {p.relative_to(path).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest() for p in run_files(path)}
+
+
+def logs_without_timing(path: Path) -> dict[str, pd.DataFrame]:
+    return {name: pd.read_csv(path / name).drop(columns=list(TIMING), errors="ignore")
+            for name in ("eval.csv", "train.csv")}
+
+
+def exact(path: Path, whole: Path) -> str | None:
+    """Why the run at `path` is not the undamaged run's result (None: it is)."""
+    try:
+        record = json.loads((path / "result.json").read_text())
+        if record.get("status") != "completed":
+            return f"status {record.get('status')}"
+        reference = json.loads((whole / "result.json").read_text())
+        if record["final_return"] != reference["final_return"]:
+            return f"final_return {record['final_return']} != {reference['final_return']}"
+        for name, frame in logs_without_timing(path).items():
+            if not frame.equals(logs_without_timing(whole)[name]):
+                return f"{name} differs"
+        assert_states_equal(*(torch.load(p / "agent.pt", weights_only=True) for p in (path, whole)))
+        runset = load_runs([path])
+        if runset.skipped or [r.final_return for r in runset.runs] != [reference["final_return"]]:
+            return f"analysis: {runset.skipped or [r.final_return for r in runset.runs]}"
+    except (Exception, AssertionError) as err:  # anything unreadable or unequal is not exact
+        return f"{type(err).__name__}: {err}"
+    return None
+
+
+@dataclass
+class Rerun:
+    refused: str | None  # the message of a clean refusal
+    stderr: str
+    crashed: str | None = None  # any other exception: always a failure
+
+
+def rerun(path: Path, *overrides: str) -> Rerun:
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            lifecycle.run(micro(*overrides), path)
+    except CompactHydraException as refusal:
+        return Rerun(str(refusal), err.getvalue())
+    except Exception as other:
+        return Rerun(None, err.getvalue(), f"{type(other).__name__}: {other}")
+    return Rerun(None, err.getvalue())
+
+
+# ----- the faults -----------------------------------------------------------------------------------------
+def damage(kind: str, path: Path, rng: random.Random, foreign: Path) -> str:
+    """Apply one file fault to the run at `path`; returns what was done."""
+    files = [p for p in run_files(path) if not p.name.startswith(".hydra")]
+    target = rng.choice([p for p in files if p.suffix == ".csv"] if kind == "torn_row" else files)
+    name = target.relative_to(path).as_posix()
+    data = target.read_bytes()
+    if kind == "truncate":
+        cut = rng.randrange(len(data)) if data else 0
+        target.write_bytes(data[:cut])
+        return f"truncate {name} at {cut}/{len(data)}"
+    if kind == "bitflip":
+        at, bit = rng.randrange(len(data)), rng.randrange(8)
+        target.write_bytes(data[:at] + bytes([data[at] ^ (1 << bit)]) + data[at + 1:])
+        return f"bitflip {name} byte {at} bit {bit}"
+    if kind == "delete":
+        target.unlink()
+        return f"delete {name}"
+    if kind == "foreign":
+        other = foreign / name
+        if other.is_file():
+            shutil.copyfile(other, target)
+            return f"foreign {name} (of seed 1)"
+        target.unlink()
+        return f"foreign {name}: seed 1 has none, deleted"
+    if kind == "torn_row":
+        lines = data.splitlines(keepends=True)
+        row = lines[rng.randrange(1, len(lines))] if len(lines) > 1 else b"1,2"
+        target.write_bytes(data + row[: rng.randrange(1, max(len(row) - 1, 2))])
+        return f"torn row appended to {name}"
+    raise ValueError(kind)
+
+
+@contextlib.contextmanager
+def full_disk_from(write: int):
+    """os.fsync fails with ENOSPC from the `write`-th call on, as on a disk that filled up (and stays full)."""
+    calls, real = [0], os.fsync
+
+    def fsync(fd: int) -> None:
+        calls[0] += 1
+        if calls[0] >= write:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(fd)
+
+    os.fsync = fsync
+    try:
+        yield
+    finally:
+        os.fsync = real
+
+
+KILLER = """
+import os, signal, sys
+sys.path.insert(0, {tests!r})
+from helpers import compose_config
+import rdr.lifecycle as lifecycle
+import rdr.records as records
+calls = [0]
+real_write, real_append = records.write_durably, records.CsvLog.write
+def due():
+    calls[0] += 1
+    return calls[0] == {at}
+def write_durably(path, data, shown=None):
+    if due():  # half the file written, then killed
+        with open(path, "wb") as f:
+            f.write(data[: len(data) // 2])
+        os.kill(os.getpid(), signal.SIGKILL)
+    real_write(path, data, shown)
+def append(self, row):
+    if due():
+        os.kill(os.getpid(), signal.SIGKILL)
+    real_append(self, row)
+records.write_durably, records.CsvLog.write = write_durably, append
+lifecycle.run(compose_config(*{micro!r}), {path!r})
+"""
+
+
+def sigkill_at(path: Path, write: int) -> int:
+    """Train the micro run into `path` in a subprocess that SIGKILLs itself at its `write`-th durable write or
+    row append (a durable write killed with half its bytes written); the subprocess's exit status."""
+    script = KILLER.format(tests=str(ROOT / "tests"), at=write, micro=MICRO, path=str(path))
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return done.returncode
+
+
+@dataclass(frozen=True)
+class Runs:
+    """The reference runs, computed once: the micro run completed, as killed after its last checkpoint, and the
+    same two of seed 1 (the source of foreign files)."""
+
+    whole: Path
+    killed: Path
+    foreign: Path
+    foreign_killed: Path
+
+
+def reference_runs(root: Path) -> Runs:
+    with contextlib.redirect_stdout(io.StringIO()):
+        lifecycle.run(micro(), root / "whole")
+        lifecycle.run(micro("seed=1"), root / "foreign")
+    return Runs(root / "whole", killed_copy(root / "whole", root / "killed"), root / "foreign",
+                killed_copy(root / "foreign", root / "foreign_killed"))
+
+
+# ----- one fault, judged ----------------------------------------------------------------------------------
+@dataclass
+class Outcome:
+    kind: str
+    what: str
+    verdict: str  # exact, refused (then exact after the remedy), or failure
+    detail: str = ""
+
+
+def leftovers(path: Path) -> list[str]:
+    """Temporary files, and replay chunks that no checkpoint names: what a failed save must not leave behind."""
+    from rdr import checkpoint
+
+    named: set[str] = set()
+    for name in ("checkpoint.pt", "checkpoint.prev.pt", "checkpoint.rejected.pt"):
+        if (path / name).is_file():
+            with contextlib.suppress(Exception):  # a damaged checkpoint names nothing
+                named |= {c["file"] for c in checkpoint.read(path / name)[0]["replay"]["chunks"].values()}
+    found = [p.name for p in run_files(path) if p.name.endswith(".tmp")]
+    return found + [p.name for p in sorted((path / "replay").glob("*.pt")) if p.name not in named]
+
+
+def remedy(path: Path, message: str, backup: Path) -> tuple[str, ...]:
+    """Do what a refusal says, as its reader would: restore the files it names from the backup (when it says so and
+    a backup has them), move result.json away, or rerun with retry=restart. The overrides of the rerun."""
+    named = [p for p in run_files(backup) if str(path / p.relative_to(backup)) in message]
+    if "from a backup" in message and named:
+        for source in named:
+            target = path / source.relative_to(backup)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(source, target)
+        return ()
+    if "move it away" in message and str(path / "result.json") in message:
+        (path / "result.json").rename(path.parent / f"{path.name}.result.json.moved")
+        return ()
+    if "retry=restart" in message:
+        return ("retry=restart",)
+    if "move" in message and str(path) in message:  # move the run directory away and train it again
+        shutil.rmtree(path)
+        return ()
+    raise AssertionError(f"no remedy found in: {message}")
+
+
+def judge(kind: str, path: Path, backup: Path, whole: Path, first: Rerun, before: dict[str, str] | None) -> Outcome:
+    """Apply the rule to the first rerun after a fault (`before`: the directory's files before it, where a refusal
+    must leave them unchanged)."""
+    if first.crashed:
+        return Outcome(kind, "", "failure", f"crashed: {first.crashed}")
+    message = first.refused
+    if message is None:
+        why_not = exact(path, whole)
+        if why_not is None:
+            return Outcome(kind, "", "exact")
+        warned = [line for line in first.stderr.splitlines() if line.startswith("warning:") and str(path) in line]
+        runset = load_runs([path]) if (path / "result.json").is_file() else None
+        if not (warned and runset is not None and runset.skipped and not runset.runs):
+            return Outcome(kind, "", "failure", f"not exact ({why_not}), and no refusal naming a file: "
+                           f"{first.stderr[-500:]}")
+        message = "\n".join(warned)  # a completed run skipped with its damage named; analysis leaves it out
+    elif str(path) not in message:
+        return Outcome(kind, "", "failure", f"a refusal that names no file of the run: {message}")
+    elif before is not None and snapshot(path) != before:
+        return Outcome(kind, "", "failure", f"a refusal that changed the directory: {message}")
+    extra = remedy(path, message, backup)
+    second = rerun(path, *extra)
+    why_not = exact(path, whole) if second.refused is None and second.crashed is None else \
+        f"the remedy was refused again: {second.refused or second.crashed}"
+    if why_not:
+        return Outcome(kind, "", "failure", f"after the remedy ({extra or 'as told'}): {why_not}; first: {message}")
+    return Outcome(kind, "", "refused", message.splitlines()[0][:160])
+
+
+def one_fault(kind: str, rng: random.Random, work: Path, runs: Runs) -> Outcome:
+    """One fault of `kind`, at a random place, on a copy of the completed run or of the killed one, then judged."""
+    whole, killed = runs.whole, runs.killed
+    path = work / "run"
+    if kind == "sigkill":
+        at = rng.randint(1, WRITES)
+        code = sigkill_at(path, at)
+        what = f"SIGKILL at write {at}" + ("" if code == -9 else f" (never reached: exit {code})")
+        if not path.exists():
+            return Outcome(kind, what, "exact", "killed before it wrote anything")
+        outcome = judge(kind, path, killed, whole, rerun(path), None)
+    elif kind == "disk_full":
+        shutil.copytree(killed, path)
+        at = rng.randint(1, 30)
+        with full_disk_from(at):
+            first = rerun(path)
+        left = leftovers(path)
+        what = f"disk full from fsync {at}"
+        if left:
+            return Outcome(kind, what, "failure", f"left behind: {left}")
+        if first.refused is not None and "Free space" not in first.refused:
+            return Outcome(kind, what, "failure", f"not the storage message: {first.refused}")
+        outcome = judge(kind, path, killed, whole, first, None) if first.refused is None else \
+            judge(kind, path, killed, whole, rerun(path), None)  # space is back: the rerun in place
+        if first.refused is not None and outcome.verdict == "exact":
+            outcome.verdict, outcome.detail = "refused", first.refused.splitlines()[0][:160]
+    else:
+        base = rng.choice([whole, killed])
+        shutil.copytree(base, path)
+        what = damage(kind, path, rng, runs.foreign if base is whole else runs.foreign_killed)
+        what += f" ({'completed' if base is whole else 'killed'} run)"
+        before = snapshot(path)
+        outcome = judge(kind, path, base, whole, rerun(path), before)
+    outcome.what = what
+    return outcome
+
+
+def soak(seed: int, count: int, work: Path, runs: Runs) -> list[Outcome]:
+    """`count` faults drawn with `seed`, each on a fresh copy under `work`."""
+    rng, outcomes = random.Random(seed), []
+    for i in range(count):
+        kind = rng.choice(KINDS)
+        place = work / f"fault{seed}_{i}"
+        place.mkdir()
+        outcomes.append(one_fault(kind, rng, place, runs))
+    return outcomes
+
+
+def table(outcomes: list[Outcome]) -> str:
+    """faults tried, exact, refused and failures, per kind and in all."""
+    lines = ["| fault | tried | exact | refused | failure |", "|---|---|---|---|---|"]
+    for kind in (*KINDS, "all"):
+        group = [o for o in outcomes if kind in ("all", o.kind)]
+        counts = [sum(o.verdict == v for o in group) for v in ("exact", "refused", "failure")]
+        lines.append(f"| {kind} | {len(group)} | " + " | ".join(map(str, counts)) + " |")
+    return "\n".join(lines)
