@@ -262,8 +262,7 @@ def _status(args: argparse.Namespace, runset: RunSet) -> None:
         print(f"note: {grouping.note()}", file=sys.stderr)
     sys.stdout.write(summary.frame_to_markdown(frame))
     totals = ", ".join(f"{frame[s].sum()} {s}" for s in summary.STATUSES)
-    skipped = plural(len(runset.skipped), "unreadable or damaged run directory",
-                     "unreadable or damaged run directories")
+    skipped = plural(len(runset.skipped), "unreadable run directory", "unreadable run directories")
     print(f"\n{plural(len(runset.runs), 'run')}: {totals}; {skipped} skipped")
     eta = summary.eta_line(runset)
     if eta:

@@ -31,6 +31,7 @@ STATUSES = ("completed", "running", "interrupted", "failed", "diverged", "pruned
 
 _RUN_FILES = ("result.json", "eval.csv", "train.csv")
 _EVAL_REQUIRED = ("step", "return_mean")
+LOGS = ("eval.csv", "train.csv")
 
 
 class NoRunsError(Exception):
@@ -143,7 +144,7 @@ def _load_run(path: Path, stale_after_s: float, now: float, flagged: list[str]) 
     if status not in STATUSES:
         raise ValueError(f"unknown status {status!r}")
     if status == "completed":
-        damaged = completed_run_problems(path, result)
+        damaged = completed_run_problems(path, result, only=LOGS)  # what the analysis reads
         if damaged:
             raise DamagedRun("damaged, left out of every table and figure:\n  " + "\n  ".join(damaged))
     evals = _read_evals(path / "eval.csv", flagged) if (path / "eval.csv").exists() else None

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -65,14 +66,16 @@ def file_problem(run_dir: Path, name: str, vouched: dict[str, Any]) -> str | Non
             "or changed after the run wrote it")
 
 
-def completed_run_problems(run_dir: Path, record: dict[str, Any]) -> list[str]:
-    """Every file of a completed run that is not what its result.json vouches for, one line each with the remedy;
-    for a record without digests (written before they existed), eval.csv's rows against the run's budget."""
+def completed_run_problems(run_dir: Path, record: dict[str, Any], only: Collection[str] | None = None) -> list[str]:
+    """Every file of a completed run (or of `only` those) that is not what its result.json vouches for, one line
+    each with the remedy, and a final_return other than its eval.csv's; for a record without digests (written
+    before they existed), eval.csv's rows against the run's budget."""
     vouched = record.get(FILES_KEY)
     if vouched is None:
         found = {EVAL: _legacy_eval_problem(run_dir, record)}
     else:
-        found = {name: file_problem(run_dir, name, digest) for name, digest in vouched.items()}
+        found = {name: file_problem(run_dir, name, digest) for name, digest in vouched.items()
+                 if only is None or name in only}
         if not found.get(EVAL) and EVAL in vouched:
             found[RESULT] = _final_return_problem(run_dir, record)
     return [f"{problem}. {RESTORE_REMEDY.format(file=name, run=run_dir)}" for name, problem in found.items() if problem]

@@ -76,6 +76,7 @@ def write_run(
             path / "train.csv", index=False
         )
     done = status == "completed"
+    ident = _identity(algo, env, beta, n_actors, seed, root.name, identity or {})
     result = {
         "status": status,
         "algo": algo,
@@ -94,8 +95,8 @@ def write_run(
         "traceback": f"Traceback (most recent call last):\n{error}" if error else None,
         "versions": {"python": "3.11"},
         "git_commit": None,
-        "config": {"budget": BUDGET, "algo": {"name": algo}, "env": {"name": env, "id": env}},
-        "identity": _identity(algo, env, beta, n_actors, seed, root.name, identity or {}),
+        "config": {key: value for key, value in ident.items() if key != "n_actors"},  # what the identity came from
+        "identity": ident,
     }
     (path / "result.json").write_text(json.dumps(result))
     return path

@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pandas as pd
 import pytest
-from synthetic_runs import STEPS, write_run
+from synthetic_runs import write_run
 
 from analysis.columns import column_label
 from analysis.curves import build_curves, curves_figure, seed_band
@@ -30,31 +30,33 @@ def test_band_is_the_percentile_interval_of_the_bootstrap_of_the_runs():
     assert np.all(np.percentile(exact, 96.5, axis=0) <= high) and np.all(high <= np.percentile(exact, 98.5, axis=0))
 
 
-def test_curves_of_a_sweep_match_the_eval_files_and_cut_unequal_runs(tmp_path):
+def test_curves_of_a_sweep_match_the_eval_files_and_leave_out_a_run_cut_short(tmp_path):
+    """A completed run whose eval.csv lost its last two evaluations is damaged (issue 23): left out and named,
+    never plotted as a shorter curve."""
     for seed, final in enumerate(FINALS):
         write_run(tmp_path, "darc", "nav2d_v1", 0.001, seed, final=final, identity={"algo.nu": 0.1})
         write_run(tmp_path, "darc", "nav2d_v1", 0.001, seed, final=final + 5, identity={"algo.nu": 0.2})
     short = next(p for p in tmp_path.rglob("eval.csv") if "algo.nu=0.2" in str(p) and "seed3" in str(p))
-    pd.read_csv(short).iloc[:-2].to_csv(short, index=False)  # one run stopped two evaluations early
-    curves, grouping, notes = build_curves(load_runs([tmp_path]).runs, "return_mean", ["algo.nu"], reps=300)
+    pd.read_csv(short).iloc[:-2].to_csv(short, index=False)
+    runset = load_runs([tmp_path])
+    (skipped,) = runset.skipped
+    assert skipped.startswith(f"{short.parent}: DamagedRun") and "holds 8 whole rows" in skipped
+    curves, grouping, notes = build_curves(runset.runs, "return_mean", ["algo.nu"], reps=300)
     assert [c.label for c in curves] == ["algo.nu=0.1", "algo.nu=0.2"] and {c.panel for c in curves} == {"2DNav-v1"}
-    assert grouping.added == ()
-    assert notes == [f"algo.nu=0.2 on nav2d_v1: its 5 runs have 8 to 10 evaluations; plotted the 8 steps all of "
-                     f"them reached (up to step {STEPS[7]})"]
+    assert grouping.added == () and notes == []
     for curve, nu in zip(curves, ("0.1", "0.2"), strict=True):
-        evals = [pd.read_csv(p) for p in sorted(tmp_path.rglob("eval.csv")) if f"algo.nu={nu}/" in str(p)]
-        common = sorted(set.intersection(*(set(e["step"]) for e in evals)))
-        matrix = np.stack([e.set_index("step").loc[common, "return_mean"].to_numpy() for e in evals])
-        np.testing.assert_array_equal(curve.steps, common)
+        evals = [pd.read_csv(p) for p in sorted(tmp_path.rglob("eval.csv")) if f"algo.nu={nu}/" in str(p) and p != short]
+        matrix = np.stack([e["return_mean"].to_numpy() for e in evals])
+        np.testing.assert_array_equal(curve.steps, evals[0]["step"])
         np.testing.assert_allclose(curve.mean, matrix.mean(axis=0))
-        assert curve.n_runs == 5 and np.all(curve.low <= curve.mean) and np.all(curve.mean <= curve.high)
+        assert curve.n_runs == len(evals) and np.all(curve.low <= curve.mean) and np.all(curve.mean <= curve.high)
     fig = curves_figure(curves, "return_mean", reps=300)
     (ax,) = fig.get_axes()
     for line, band, curve in zip(ax.get_lines(), ax.collections, curves, strict=True):
         np.testing.assert_allclose(line.get_ydata(), curve.mean)
         ys = band.get_paths()[0].vertices[:, 1]
         assert ys.min() == pytest.approx(curve.low.min()) and ys.max() == pytest.approx(curve.high.max())
-    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["algo.nu=0.1 (n=5)", "algo.nu=0.2 (n=5)"]
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["algo.nu=0.1 (n=5)", "algo.nu=0.2 (n=4)"]
     assert ax.get_xlabel() == "environment steps"
 
 

@@ -107,11 +107,12 @@ def test_no_analysis_command_writes_into_a_run_directory(sweep, tmp_path):
 
 
 def _copy(run_dir, dest, seed, edit):
-    """A copy of a real run as another seed, its identity edited."""
+    """A copy of a real run as another seed, its identity (and the config it is made from) edited."""
     shutil.copytree(run_dir, dest)
     result = json.loads((dest / "result.json").read_text())
-    result["seed"] = result["identity"]["seed"] = seed
+    result["seed"] = result["identity"]["seed"] = result["config"]["seed"] = seed
     edit(result["identity"])
+    edit(result["config"])
     (dest / "result.json").write_text(json.dumps(result))
 
 

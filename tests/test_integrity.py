@@ -170,8 +170,10 @@ def test_no_good_checkpoint_is_refused_unchanged_and_retry_restart_starts_again(
     (["seed=1"], "seed: stored 0, requested 1"), (["algo=td3", "beta=0"], "algo.name: stored 'darc', requested 'td3'")])
 def test_a_checkpoint_of_another_run_is_refused_with_the_differing_keys(killed, foreign, difference):
     """The killed directory becomes a run of `foreign` that died before its first checkpoint, with the
-    seed-0 DARC run's checkpoint files copied into it."""
-    set_record(killed, identity=identity(*foreign))
+    seed-0 DARC run's checkpoint files copied into it (its record made consistent with the foreign identity)."""
+    ident = identity(*foreign)
+    set_record(killed, identity=ident, config=None, algo=ident["algo"]["name"], seed=ident["seed"],
+               beta=ident["beta"], n_actors=ident["n_actors"])
     (killed / ".hydra_pending").mkdir()
     before = digest(killed)
     with pytest.raises(RunDirectoryConflict, match=f"(?s)checkpoint.pt is a checkpoint of another configuration.*"
