@@ -331,6 +331,8 @@ def soak(seed: int, count: int, work: Path, runs: Runs) -> list[Outcome]:
         place = work / f"fault{seed}_{i}"
         place.mkdir()
         outcomes.append(one_fault(kind, rng, place, runs))
+        last = outcomes[-1]
+        print(f"{i + 1}/{count} {last.verdict}: {last.kind}: {last.what} {last.detail[:300]}", flush=True)
     return outcomes
 
 

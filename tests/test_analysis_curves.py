@@ -45,7 +45,8 @@ def test_curves_of_a_sweep_match_the_eval_files_and_leave_out_a_run_cut_short(tm
     assert [c.label for c in curves] == ["algo.nu=0.1", "algo.nu=0.2"] and {c.panel for c in curves} == {"2DNav-v1"}
     assert grouping.added == () and notes == []
     for curve, nu in zip(curves, ("0.1", "0.2"), strict=True):
-        evals = [pd.read_csv(p) for p in sorted(tmp_path.rglob("eval.csv")) if f"algo.nu={nu}/" in str(p) and p != short]
+        paths = [p for p in sorted(tmp_path.rglob("eval.csv")) if f"algo.nu={nu}/" in str(p) and p != short]
+        evals = [pd.read_csv(p) for p in paths]
         matrix = np.stack([e["return_mean"].to_numpy() for e in evals])
         np.testing.assert_array_equal(curve.steps, evals[0]["step"])
         np.testing.assert_allclose(curve.mean, matrix.mean(axis=0))
