@@ -28,7 +28,7 @@ from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from rdr import checkpoint, devices, tracking
+from rdr import attempts, checkpoint, devices, tracking
 from rdr.algos import Agent, EnvSpec, agent_class
 from rdr.buffer import ReplayBuffer
 from rdr.config import Config, run_path, without_runtime_keys
@@ -214,6 +214,7 @@ class Trainer:
         start_time, start_step = time.perf_counter(), p.step
         bar = tqdm(total=b.total_steps, initial=p.step, disable=not self.cfg.progress, unit="step",
                    dynamic_ncols=True, mininterval=1.0, desc=f"{self.cfg.algo.name} {self.cfg.env.name}")
+        self.started_at = start_time  # an interrupted attempt's wall time is measured from here too
         while p.step < b.total_steps:
             if p.step < b.start_steps:
                 action = self.env.action_space.sample()
@@ -423,11 +424,12 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
               "identity": identity, "config": OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)}
     if found is not None:
         record["resumed_from"] = {"file": found.path.name, "step": found.step, "rejected": found.rejected}
+    attempts.begin(record, directory.read_result(), found.step if found is not None else 0)
     directory.write_result(record)
     trainer: Trainer | None = None
     with PreemptionGuard() as guard:
         try:
-            trainer = Trainer(cfg, n_actors, device, directory, sinks)
+            trainer = Trainer(cfg, n_actors, device, directory, [*sinks, attempts.Progress(directory, record)])
             if found is not None:
                 trainer.restore(found.state, found.header["replay"])
                 checkpoint.set_aside_rejected(directory, found)
@@ -448,12 +450,12 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
                 trackers.summary({"final_return": trainer.final_return()})
         except Preempted as stop:
             record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
-            _write_final_record(directory, record)
+            _write_final_record(directory, record, trainer)
             print(f"{stop}: rerun the same command to resume {directory.path}")
             guard.pass_on(stop.signum)
         except StopRun as stop:
             record.update(status=stop.status, error=str(stop), steps=trainer.progress.step, finished_at=_now())
-            _write_final_record(directory, record)
+            _write_final_record(directory, record, trainer)
             if not cfg.keep_checkpoint:
                 directory.remove_checkpoint()  # a stopped run is not resumed; its replay buffer can be GBs
             raise
@@ -461,12 +463,12 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             status = "diverged" if isinstance(err, Diverged) else "failed"
             record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
                           steps=trainer.progress.step if trainer else 0, finished_at=_now())
-            _write_final_record(directory, record)
+            _write_final_record(directory, record, trainer)
             raise
     result = trainer.final_return()
     checkpoint.save(directory.agent_path, trainer.agent.state_dict())
-    record.update(status="completed", final_return=result, steps=trainer.progress.step,
-                  wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
+    record.update(status="completed", final_return=result, steps=trainer.progress.step, finished_at=_now())
+    attempts.close(record, trainer.wall_time)
     directory.write_result(record)
     if not cfg.keep_checkpoint:
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
@@ -475,8 +477,10 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
     return result
 
 
-def _write_final_record(directory: RunDirectory, record: dict) -> None:
+def _write_final_record(directory: RunDirectory, record: dict, trainer: Trainer | None) -> None:
     """Record how the run ended; if even that fails (disk full), say so without hiding the first error."""
+    started = getattr(trainer, "started_at", None)  # None: the attempt ended before its loop began
+    attempts.close(record, None if started is None else time.perf_counter() - started)
     try:
         directory.write_result(record)
     except OSError as err:

@@ -50,6 +50,19 @@ def read_eval(path: Path) -> pd.DataFrame:
     return pd.read_csv(path / "eval.csv").drop(columns=TIMING)
 
 
+def assert_attempts(record: dict, first_status: str) -> None:
+    """result.json keeps both attempts; its top-level wall time and rate are their sums (rdr/attempts.py)."""
+    first, second = record["attempts"]
+    assert record["restarts"] == 1 and (first["status"], second["status"]) == (first_status, "completed")
+    assert first["start_step"] == 0 and first["steps"] >= 130  # a dead attempt keeps its last evaluation
+    assert second["start_step"] == record["resumed_from"]["step"] and second["steps"] == 650
+    walls = [first["wall_time_s"], second["wall_time_s"]]
+    assert min(walls) > 0 and record["wall_time_s"] == pytest.approx(sum(walls))
+    ran = first["steps"] + 650 - second["start_step"]
+    assert record["env_steps_per_s"] == pytest.approx(ran / sum(walls))
+    assert second["env_steps_per_s"] == pytest.approx((650 - second["start_step"]) / walls[1])
+
+
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("whole")
@@ -73,6 +86,7 @@ def test_sigkill_after_a_checkpoint_then_rerun_equals_the_uninterrupted_run(unin
     pd.testing.assert_frame_equal(pd.read_csv(uninterrupted / "train.csv"),
                                   pd.read_csv(run_dir(tmp_path) / "train.csv"))
     assert not (run_dir(tmp_path) / "checkpoint.pt").exists() and (run_dir(tmp_path) / "agent.pt").exists()
+    assert_attempts(json.loads((run_dir(tmp_path) / "result.json").read_text()), "lost")
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGUSR1])
@@ -88,6 +102,9 @@ def test_preemption_signal_checkpoints_then_exits_and_the_rerun_resumes(uninterr
     out, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err[-2000:]
     pd.testing.assert_frame_equal(read_eval(uninterrupted), read_eval(run_dir(tmp_path)))
+    resumed_record = json.loads((run_dir(tmp_path) / "result.json").read_text())
+    assert_attempts(resumed_record, "interrupted")
+    assert resumed_record["attempts"][0]["steps"] == resumed_record["resumed_from"]["step"]  # stopped at its checkpoint
 
 
 def test_incremental_checkpoints_write_only_the_changed_replay_chunks(tiny, tmp_path, monkeypatch):
@@ -148,3 +165,21 @@ def test_non_finite_loss_stops_the_run_as_diverged(tiny, tmp_path, monkeypatch):
     record = json.loads((tmp_path / "result.json").read_text())
     assert record["status"] == "diverged" and "critic_loss" in record["error"]
     assert checkpoint.read(tmp_path / "checkpoint.pt")[0]["step"] == 100
+
+
+def test_a_record_written_before_attempts_were_kept_reads_as_its_last_attempt():
+    from rdr import attempts
+
+    old = {"status": "running", "started_at": "2026-12-01T00:00:00+00:00", "finished_at": None, "steps": 300,
+           "wall_time_s": None, "env_steps_per_s": None, "resumed_from": {"step": 200}, "hostname": "node7",
+           "slurm": {"job_id": "5"}, "torch_threads": 2, "identity": {}}
+    record = {"started_at": "2026-12-02T00:00:00+00:00", "hostname": "node8", "slurm": None, "torch_threads": 1}
+    attempts.begin(record, old, start_step=200)
+    assert record["restarts"] == 1
+    assert record["attempts"][0] == {"started_at": old["started_at"], "hostname": "node7", "slurm": {"job_id": "5"},
+                                     "torch_threads": 2, "finished_at": None, "status": "lost", "error": None,
+                                     "start_step": 200, "steps": 300, "wall_time_s": None, "env_steps_per_s": None}
+    record.update(status="completed", steps=500, finished_at="2026-12-02T01:00:00+00:00")
+    attempts.close(record, 100.0)
+    assert record["attempts"][1]["env_steps_per_s"] == 3.0 and record["attempts"][1]["status"] == "completed"
+    assert (record["wall_time_s"], record["env_steps_per_s"]) == (100.0, 3.0)  # the old attempt has no wall time
