@@ -3,8 +3,9 @@
 The sweeper (hydra_plugins/rdr_sweeper) composes every job as for a real sweep and hands the configs
 here. For each job: its run directory (Hydra's hydra.sweep.dir/subdir), its state (new, resume from
 step N, completed, conflicting config, or running now in another process) and its estimated CPU-hours,
-priced from the completed runs of the same algorithm, task and actor count under the same run root
-(result.json's env_steps_per_s), else from the reference machine's table (rdr/rates.py).
+priced from the completed runs of the same algorithm, task, actor count and torch threads under the same
+run root (their env steps over their training time, rdr/attempts.py), else from the reference machine's
+table (rdr/rates.py); each line says which.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from __future__ import annotations
 import fcntl
 import json
 import statistics
-from collections import Counter
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -29,6 +29,7 @@ from rdr.validation import task_config
 
 NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY = (
     "new", "resume", "completed", "diverged (skipped)", "conflicting config", "running now")
+SKIPPED = (COMPLETED, DIVERGED)  # what a real sweep does not launch: rdr.train.run would only skip them
 
 
 @dataclass(frozen=True)
@@ -105,48 +106,71 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
 
 
 @lru_cache(maxsize=8)
-def measured_rates(run_root: Path) -> dict[tuple[str, str, int], Rate]:
-    """Median env steps/s of the completed runs under run_root, per (algorithm, task, actor count)."""
-    found: dict[tuple[str, str, int], list[tuple[float, int]]] = {}
+def measured_rates(run_root: Path) -> dict[tuple[str, str, int, int], Rate]:
+    """Median env steps/s of the completed runs under run_root, per (algorithm, task, actor count, torch threads):
+    each run's env steps over its training wall time, per thread count its attempts used (rdr/attempts.py; a
+    record without attempts counts as one, at its top-level rate)."""
+    found: dict[tuple[str, str, int, int], list[float]] = {}
     for path in run_root.rglob(RESULT) if run_root.is_dir() else ():
         try:
             result = json.loads(path.read_text())
-        except (OSError, ValueError):
+            if result.get("status") != "completed":
+                continue
+            for threads, rate in rates_by_threads(result).items():
+                found.setdefault((result["algo"], result["env"], int(result["n_actors"]), threads), []).append(rate)
+        except (OSError, ValueError, KeyError, TypeError):
             continue
-        if result.get("status") == "completed" and result.get("env_steps_per_s"):
-            key = (result["algo"], result["env"], int(result["n_actors"]))
-            found.setdefault(key, []).append((float(result["env_steps_per_s"]), int(result.get("torch_threads") or 1)))
-    rates = {}
-    for key, runs in found.items():
-        threads = Counter(t for _, t in runs).most_common(1)[0][0]
-        rates[key] = Rate(statistics.median(r for r, _ in runs), threads,
-                          f"measured: median of {len(runs)} completed run(s) under {run_root}")
-    return rates
+    return {key: Rate(statistics.median(runs), key[3], f"measured: median of {len(runs)} completed run(s) of "
+                      f"{key[0]} on {key[1]} with {key[3]} thread(s) under {run_root}")
+            for key, runs in found.items()}
 
 
-def plan_job(overrides: list[str], cfg: DictConfig) -> JobPlan:
-    """The plan of one composed job (cfg includes its hydra node)."""
+def rates_by_threads(result: dict) -> dict[int, float]:
+    """{torch threads: env steps/s} of one completed run: per thread count, the steps its attempts ran over
+    their wall time; a record written before attempts were kept gives its top-level rate."""
+    attempts = [a for a in result.get("attempts") or () if a.get("wall_time_s")]
+    if not attempts:
+        rate = result.get("env_steps_per_s")
+        return {int(result.get("torch_threads") or 1): float(rate)} if rate else {}
+    steps: dict[int, float] = {}
+    walls: dict[int, float] = {}
+    for a in attempts:
+        threads = int(a.get("torch_threads") or 1)
+        steps[threads] = steps.get(threads, 0) + a["steps"] - (a.get("start_step") or 0)
+        walls[threads] = walls.get(threads, 0) + a["wall_time_s"]
+    return {t: steps[t] / walls[t] for t in steps if steps[t] > 0}
+
+
+def plan_job(overrides: list[str], cfg: DictConfig, priced: bool = True) -> JobPlan:
+    """The plan of one composed job (cfg includes its hydra node); `priced=False` skips the cost estimate (a
+    real sweep needs only the state)."""
     config = task_config(cfg)
     n_actors = actor_count(config.n_actors, config.algo.default_actors)
     directory = RunDirectory(job_dir(cfg))
     state, step, detail = job_state(directory, identity_of(config, n_actors), config.retry)
     rate = None
-    if state in (NEW, RESUME):
+    if priced and state in (NEW, RESUME):
         root = Path(config.run_root).absolute()
-        rate = measured_rates(root).get((config.algo.name, config.env.name, n_actors)) or \
-            reference_rate(config.algo.name, n_actors, config.threads)
+        threads = config.threads or cpu_count()  # null: torch's default, one thread per core it may use
+        rate = measured_rates(root).get((config.algo.name, config.env.name, n_actors, threads)) or \
+            reference_rate(config.algo.name, n_actors, threads)
     return JobPlan(tuple(overrides), directory.path, state, step, config.budget.total_steps, rate, detail)
 
 
 def launcher_parallelism(hydra_cfg: DictConfig, jobs: int) -> tuple[str, int]:
-    """The launcher's name and how many jobs it runs at once."""
+    """The launcher's name (with where its count comes from, on SLURM) and how many jobs it runs at once."""
     target = str(OmegaConf.select(hydra_cfg, "launcher._target_") or "")
     launcher = OmegaConf.select(hydra_cfg, "launcher")
     if "joblib" in target:
         n = int(launcher.n_jobs)
         return "joblib", cpu_count() if n <= 0 else n
-    if "submitit" in target and "Slurm" in target:
-        return "submitit (SLURM)", int(launcher.array_parallelism)
+    if "Slurm" in target:  # the array's limit, and what the cluster grants, which only the user knows
+        array, cluster = int(launcher.array_parallelism), OmegaConf.select(launcher, "cluster_parallelism")
+        if cluster is None:
+            return (f"SLURM (array_parallelism {array}; hydra.launcher.cluster_parallelism, the jobs your cluster "
+                    "runs for you at once, is not set)"), array
+        return f"SLURM (the smaller of array_parallelism {array} and cluster_parallelism {cluster})", \
+            min(array, int(cluster))
     if "submitit" in target:
         return "submitit (local)", int(OmegaConf.select(hydra_cfg, "sweeper.max_batch_size") or jobs)
     return "basic", 1

@@ -44,9 +44,19 @@ def record(sweep_dir: Path, entry: dict[str, Any]) -> tuple[int, int | None]:
             ledger.write(json.dumps(entry) + "\n")
             ledger.flush()
             ledger.seek(0)
-            lines = [json.loads(line) for line in ledger.read().splitlines() if line.strip()]
+            text = ledger.read()
         finally:
             fcntl.flock(ledger, fcntl.LOCK_UN)
+    return _counted(text)
+
+
+def count(sweep_dir: Path) -> tuple[int, int | None]:
+    """(jobs finished so far, jobs in the sweep or None if unknown), without recording anything."""
+    return _counted((sweep_dir / LEDGER).read_text())
+
+
+def _counted(text: str) -> tuple[int, int | None]:
+    lines = [json.loads(line) for line in text.splitlines() if line.strip()]
     total = lines[0].get("total") if lines and "total" in lines[0] else None
     return sum("status" in line for line in lines), total
 
@@ -61,6 +71,35 @@ def outcome(run_dir: Path, job: JobReturn, started: float) -> tuple[str, float |
         return "refused", None
     status = result["status"] if this_attempt else "skipped"
     return status, result.get("final_return")
+
+
+def record_skipped(sweep_dir: Path, plans: list) -> None:
+    """Jobs the sweeper does not launch (rdr.plan.SKIPPED: completed, or diverged without `retry`): counted as
+    skipped in the ledger, so the closing count covers every job of the sweep, and said in one line."""
+    for plan in plans:
+        record(sweep_dir, {"run_dir": str(plan.run_dir), "status": "skipped", "final_return": None, "wall_s": 0.0})
+    counts = Counter(plan.state for plan in plans)
+    print(f"not launched: {len(plans)} job(s) already finished ("
+          + ", ".join(f"{n} {state}" for state, n in sorted(counts.items())) + ")", flush=True)
+    for plan in plans:
+        if plan.detail:  # a diverged run: how to train it after all
+            print(f"  {_shown(plan.run_dir)}: {plan.state}; {plan.detail}", flush=True)
+
+
+def closing_count(sweep_dir: Path) -> str | None:
+    """`sweep finished: N jobs, ...` with a count per status, from the ledger (None without one)."""
+    path = sweep_dir / LEDGER
+    if not path.is_file():
+        return None
+    jobs = [json.loads(line) for line in path.read_text().splitlines()[1:] if line.strip()]
+    counts = Counter(job["status"] for job in jobs)
+    return f"sweep finished: {len(jobs)} jobs, " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+
+
+def print_closing_count(sweep_dir: Path) -> None:
+    line = closing_count(sweep_dir)
+    if line is not None:
+        print(line, flush=True)
 
 
 def job_line(done: int, total: int | None, status: str, final_return: float | None, wall_s: float,
@@ -84,13 +123,7 @@ class SweepProgress(Callback):
         print(job_line(done, total, status, final_return, wall, _shown(run_dir)), flush=True)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        path = Path(config.hydra.sweep.dir) / LEDGER
-        if not path.is_file():
-            return
-        jobs = [json.loads(line) for line in path.read_text().splitlines()[1:] if line.strip()]
-        counts = Counter(job["status"] for job in jobs)
-        print(f"sweep finished: {len(jobs)} jobs, " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())),
-              flush=True)
+        print_closing_count(Path(config.hydra.sweep.dir))
 
 
 def _shown(path: Path) -> Path:

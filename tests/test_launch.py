@@ -91,9 +91,10 @@ def test_sweep_runs_every_job_into_its_own_directory_and_a_rerun_skips_them(tmp_
     assert (run / ".hydra" / "overrides.yaml").exists() and (run / "eval.csv").exists()
     assert not (run / ".hydra_pending").exists()
     assert [f"[{k}/8] completed" in done.stdout for k in range(1, 9)] == [True] * 8  # live progress lines
-    again = launch(*args, cwd=tmp_path)
-    assert again.returncode == 0 and again.stdout.count("skipped:") == 8
-    assert "[8/8] skipped" in again.stdout and "sweep finished: 8 jobs, 8 skipped" in again.stdout
+    again = launch(*args, cwd=tmp_path)  # the sweeper launches none of them: run() would only skip them
+    assert again.returncode == 0 and "skipped:" not in again.stdout and "[1/8]" not in again.stdout
+    assert "not launched: 8 job(s) already finished (8 completed)" in again.stdout
+    assert "sweep finished: 8 jobs, 8 skipped" in again.stdout
 
 
 def test_a_run_directory_of_another_config_is_refused_by_launch(tmp_path):

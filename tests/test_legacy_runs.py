@@ -49,7 +49,7 @@ def test_runs_of_the_old_code_are_found_and_skipped(tmp_path):
     shutil.copytree(LEGACY, tmp_path, dirs_exist_ok=True)
     before = files(tmp_path)
     done = sweep(tmp_path)
-    assert done.stdout.count("skipped:") == 9, done.stdout
+    assert "not launched: 9 job(s) already finished (9 completed)" in done.stdout, done.stdout  # by the sweeper
     assert files(tmp_path) == before  # nothing written, moved or removed
 
 

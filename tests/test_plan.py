@@ -67,10 +67,13 @@ def tree(root: Path) -> list:
     return sorted((str(p), p.stat().st_mtime_ns) for p in root.rglob("*"))
 
 
-def test_dry_run_of_a_sweep_reports_each_job_and_creates_nothing(sweep_dir):
-    """Through launch.py under Python 3.14's argparse help check (reproduced in py314_argparse.py)."""
+def test_dry_run_of_a_slurm_sweep_reports_each_job_and_creates_nothing(sweep_dir):
+    """Through launch.py under Python 3.14's argparse help check (reproduced in py314_argparse.py), with
+    launcher=slurm: its `threads` follows hydra.launcher.cpus_per_task (1 here, where the default is 2 on two
+    cores), so seed 0's one-thread run prices the jobs."""
     before = tree(sweep_dir)
-    args = ["-m", *job(sweep_dir, "0,1,2,3"), "hydra.sweeper.dry_run=true"]
+    slurm = ["launcher=slurm", "hydra.launcher.cpus_per_task=1", "hydra.launcher.cluster_parallelism=1"]
+    args = ["-m", *[o for o in job(sweep_dir, "0,1,2,3") if o != "threads=1"], *slurm, "hydra.sweeper.dry_run=true"]
     code = ("import sys, runpy, py314_argparse; py314_argparse.install(); "
             f"sys.argv = ['launch.py', *{args!r}]; runpy.run_path('launch.py', run_name='__main__')")
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
@@ -93,11 +96,12 @@ def test_dry_run_of_a_sweep_reports_each_job_and_creates_nothing(sweep_dir):
     assert line(2).split()[0] == "new" and float(line(2).split()[1]) == pytest.approx(300 * per_step, rel=0.01)
     assert line(3).split()[:2] == ["conflicting", "config"] and "seed: stored 0, requested 3" in line(3)
     assert " algo=td3 beta=0 env=nav2d_v1 seed=2 budget=smoke " in line(2)  # the job's overrides
-    assert f"[1] measured: median of 2 completed run(s) under {sweep_dir}" in out  # seed 0's record twice
+    assert f"[1] measured: median of 2 completed run(s) of td3 on nav2d_v1 with 1 thread(s) under {sweep_dir}" in out
     assert "[1]" in line(1) and "[1]" in line(2)
     for state in ("new: 1 job(s)", "resume: 1 job(s)", "completed: 1 job(s)", "conflicting config: 1 job(s), would"):
         assert f"  {state}" in out
-    wall = re.search(r"launcher basic, 1 job\(s\) at a time: 2 to run, about (\S+) h wall-clock", out)
+    wall = re.search(r"launcher SLURM \(the smaller of array_parallelism 64 and cluster_parallelism 1\), 1 job\(s\) "
+                     r"at a time: 2 to run, about (\S+) h wall-clock", out)
     assert float(wall.group(1)) == pytest.approx(400 * per_step / completed["torch_threads"], rel=0.01)
 
 
@@ -134,10 +138,15 @@ def test_launcher_parallelism_comes_from_the_launcher_config():
     from rdr.config import cpu_count
 
     cores = cpu_count()
-    for launcher, expected in [(None, ("basic", 1)), ("local", ("joblib", cores)), ("slurm", ("submitit (SLURM)", 64)),
+    for launcher, expected in [(None, ("basic", 1)), ("local", ("joblib", cores)),
                                ("submitit_local", ("submitit (local)", cores))]:
         cfg = compose_job(*([f"launcher={launcher}"] if launcher else []))
         assert plan.launcher_parallelism(cfg.hydra, 100) == expected
+    name, n = plan.launcher_parallelism(compose_job("launcher=slurm").hydra, 100)
+    assert n == 64 and "cluster_parallelism, the jobs your cluster runs for you at once, is not set" in name
+    cfg = compose_job("launcher=slurm", "hydra.launcher.cluster_parallelism=40")
+    assert plan.launcher_parallelism(cfg.hydra, 100) == (
+        "SLURM (the smaller of array_parallelism 64 and cluster_parallelism 40)", 40)
 
 
 def test_a_locked_run_directory_reads_as_running_now(tmp_path):
@@ -172,3 +181,17 @@ def test_diverged_runs_and_retry_are_planned_as_a_rerun_decides_them(sweep_dir, 
         plan.NEW, 0, "retry=restart: starts again from step 0")
     completed = RunDirectory(run_dir(sweep_dir, 0))
     assert plan.job_state(completed, identity, "restart")[0] == plan.COMPLETED  # completed runs are never retrained
+
+
+def test_completed_runs_price_only_jobs_of_their_algorithm_task_and_thread_count(sweep_dir):
+    same = plan.plan_job([], compose_job(*job(sweep_dir, 2)))  # one thread, as seed 0's run
+    assert same.rate.source == f"measured: median of 2 completed run(s) of td3 on nav2d_v1 with 1 thread(s) under " \
+                               f"{sweep_dir}"
+    two = plan.plan_job([], compose_job(*[o for o in job(sweep_dir, 2) if o != "threads=1"], "threads=2"))
+    assert two.rate.source == "reference: td3, 2 thread(s)"
+    # each attempt counts at its own thread count; a record from before attempts were kept, at its top level
+    resumed = {"attempts": [{"torch_threads": 1, "start_step": 0, "steps": 150, "wall_time_s": 10.0},
+                            {"torch_threads": 2, "start_step": 100, "steps": 300, "wall_time_s": 5.0},
+                            {"torch_threads": 2, "start_step": 300, "steps": 300, "wall_time_s": 0.0}]}
+    assert plan.rates_by_threads(resumed) == {1: 15.0, 2: 40.0}
+    assert plan.rates_by_threads({"env_steps_per_s": 12.5, "torch_threads": 2}) == {2: 12.5}

@@ -19,19 +19,26 @@ anywhere in a sweep (a negative beta, TD3 with RDR, an actor count an algorithm 
 before any compute, with the job's overrides in the message. This is the platform's default sweeper.
 
 `hydra.sweeper.dry_run=true` stops after that check: it prints each job's run directory, state and
-estimated cost (rdr/plan.py) and runs nothing, creating no directory.
+estimated cost (rdr/plan.py) and runs nothing, creating no directory. A real sweep hands the launcher only
+the jobs that would train: completed runs (and diverged ones, unless `retry` is given) are decided by the
+dry run's own rdr.plan.job_state, counted as skipped and never submitted, so a rerun of a finished sweep
+on SLURM queues nothing.
 Hydra only instantiates plugins from the hydra_plugins package, which is why this lives here.
 """
 
 # No `from __future__ import annotations`: Hydra's plugin scanner runs this module before it is in
 # sys.modules, where dataclasses would look string annotations up.
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import DictConfig
 
 
 @dataclass
@@ -68,15 +75,25 @@ class UnionSweeper(BasicSweeper):
         return jobs
 
     def sweep(self, arguments: list[str]):
-        from rdr import progress
+        from rdr import plan, progress
 
         self._jobs = self.expand(arguments)
         configs = self.check_jobs(self._jobs)
+        plans = self.plan_jobs(configs)
         if self.dry_run:
-            self.print_plan(configs)
+            print(plan.format_plan(plans, *plan.launcher_parallelism(self.config.hydra, len(plans))))
             return []
-        progress.start(Path(self.config.hydra.sweep.dir), len(self._jobs))  # the count of its progress lines
-        return super().sweep(arguments)  # BasicSweeper creates the sweep directory here
+        sweep_dir = Path(self.config.hydra.sweep.dir)
+        progress.start(sweep_dir, len(self._jobs))  # the count of its progress lines
+        done = [p for p in plans if p.state in plan.SKIPPED]
+        if done:
+            progress.record_skipped(sweep_dir, done)
+        self._jobs = [job for job, p in zip(self._jobs, plans) if p.state not in plan.SKIPPED]
+        try:
+            return super().sweep(arguments)  # BasicSweeper creates the sweep directory here
+        except BaseException:
+            progress.print_closing_count(sweep_dir)  # Hydra skips on_multirun_end, which prints it otherwise
+            raise
 
     def check_jobs(self, jobs: list[list[str]]) -> list:
         """Every job's composed config, after checking each; raises naming every invalid job."""
@@ -87,7 +104,8 @@ class UnionSweeper(BasicSweeper):
             cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(job))
             configs.append(cfg)
             try:
-                check_composed(cfg)
+                with job_hydra_config(cfg):
+                    check_composed(cfg)
             except ConfigError as err:
                 problems.append(f"  {' '.join(job)}\n    {err}")
         if problems:
@@ -95,11 +113,29 @@ class UnionSweeper(BasicSweeper):
                               + "\n".join(problems))
         return configs
 
-    def print_plan(self, configs: list) -> None:
-        from rdr.plan import format_plan, launcher_parallelism, plan_job
+    def plan_jobs(self, configs: list) -> list:
+        """What each job would do (rdr.plan.plan_job), as the dry run prints it and the real sweep filters on."""
+        from rdr.plan import plan_job
 
-        plans = [plan_job(job, cfg) for job, cfg in zip(self._jobs, configs)]
-        print(format_plan(plans, *launcher_parallelism(self.config.hydra, len(plans))))
+        plans = []
+        for job, cfg in zip(self._jobs, configs):
+            with job_hydra_config(cfg):
+                plans.append(plan_job(job, cfg, priced=self.dry_run))
+        return plans
 
     def split_arguments(self, overrides, max_batch_size):  # called by BasicSweeper.sweep in place of its own
-        return list(self.split_overrides_to_chunks(self._jobs, max_batch_size))
+        return list(self.split_overrides_to_chunks(self._jobs, max_batch_size)) if self._jobs else []
+
+
+@contextmanager
+def job_hydra_config(cfg: DictConfig) -> Iterator[None]:
+    """HydraConfig set to one job's config while it is checked or planned, as Hydra sets it when the job runs,
+    so keys that read the hydra node resolve as they will in the job (launcher=slurm's
+    `threads: ${hydra:launcher.cpus_per_task}`); the launching process's own HydraConfig is restored after."""
+    instance = HydraConfig.instance()
+    previous = instance.cfg
+    instance.set_config(cfg)
+    try:
+        yield
+    finally:
+        instance.cfg = previous

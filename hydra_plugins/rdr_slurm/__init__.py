@@ -1,0 +1,1 @@
+"""launcher=slurm with a watchdog (slurm_launcher.py)."""
