@@ -49,7 +49,7 @@ def imported_modules() -> set[str]:
 
 
 def test_every_dependency_is_imported_or_used_by_a_launcher_config():
-    launchers = {"hydra-joblib-launcher": "joblib", "hydra-submitit-launcher": "submitit_slurm"}
+    launchers = {"hydra-joblib-launcher": "joblib", "hydra-submitit-launcher": "submitit_local"}
     used_by_conf = "\n".join(p.read_text() for p in (CONF / "launcher").glob("*.yaml"))
     provides = {}
     for module, dists in metadata.packages_distributions().items():

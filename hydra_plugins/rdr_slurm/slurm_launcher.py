@@ -26,6 +26,7 @@ this project's CI lack): squeue answers on every SLURM, and the result file stay
 
 # No `from __future__ import annotations`: Hydra's plugin scanner runs this module before it is in
 # sys.modules, where dataclasses would look string annotations up.
+import os
 import subprocess
 import time
 from dataclasses import dataclass
@@ -114,6 +115,8 @@ class RdrSlurmLauncher(SlurmLauncher):
         executor.update_parameters(**{k if k in shared else f"slurm_{k}": v for k, v in params.items()})
         sweep_dir = Path(str(self.config.hydra.sweep.dir))
         sweep_dir.mkdir(parents=True, exist_ok=True)
+        if "mode" in self.config.hydra.sweep:
+            os.chmod(sweep_dir, mode=int(str(self.config.hydra.sweep.mode), 8))
         job_params = [(list(overrides), "hydra.sweep.dir", initial_job_idx + i, f"job_id_for_{initial_job_idx + i}",
                        Singleton.get_state()) for i, overrides in enumerate(job_overrides)]
         jobs = executor.map_array(self, *zip(*job_params))

@@ -1,0 +1,317 @@
+"""launcher=slurm against a real one-node SLURM cluster (scripts/slurm_cluster.sh start; .ci/run starts it).
+
+Five sweeps run side by side on the cluster, each under a timeout, and SLURM does to their jobs what a shared
+cluster does: one array job runs to the end (the reference), and a rerun of it submits nothing; `scontrol
+requeue`, a preemption by a job of a higher-priority partition and a time limit each interrupt a job, which
+resumes exactly; `scancel`, SIGKILL and a time limit with no requeue left each end a job without a result,
+and their sweeps end with the closing count and a message naming the run, and a rerun resumes them. Every
+resumed run must equal the reference bit for bit (eval.csv and train.csv, timing columns aside).
+
+Without a cluster these tests skip and say how to start one; under CI=true they fail instead.
+"""
+
+import contextlib
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = [pytest.mark.slurm, pytest.mark.xdist_group("slurm")]
+
+# TD3 on 2DNav-v1 with tiny networks and 50-step episodes: 1500 steps in seconds, checkpoints every 250 steps.
+RUN = ["algo=td3", "beta=0", "env=nav2d_v1", "env.max_episode_steps=50", "algo.hidden=[8]", "algo.batch_size=8",
+       "budget=smoke", "budget.total_steps=1500", "budget.start_steps=100", "budget.eval_every=250",
+       "budget.final_window=500", "budget.checkpoint_every=250", "trajectory_starts=0", "progress=false",
+       "device=cpu"]
+# One CPU per job (threads follows it), a small memory request, and a watchdog that decides in seconds.
+LAUNCHER = ["launcher=slurm", "hydra.launcher.partition=debug", "hydra.launcher.cpus_per_task=1",
+            "hydra.launcher.mem_gb=1", "hydra.launcher.timeout_min=10", "hydra.launcher.poll_s=1",
+            "hydra.launcher.result_wait_s=3"]
+# A one-minute limit: SLURM checks limits every 30 s, so with signal_delay_s=1 the warning (USR2) comes 30-60 s
+# after the start and the kill 30 s after the warning (measured on SLURM 22.05).
+ONE_MINUTE = ["hydra.launcher.timeout_min=1", "hydra.launcher.signal_delay_s=1"]
+SWEEP_TIMEOUT_S = 420
+TIMING = ["wall_time_s", "env_steps_per_s"]
+
+
+def sinfo() -> str | None:
+    try:
+        done = subprocess.run(["sinfo", "-h", "-n", "localhost", "-o", "%T"], capture_output=True, text=True,
+                              timeout=15)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return done.stdout.strip() or None if done.returncode == 0 else None
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cluster():
+    state = sinfo()
+    if state is None:
+        message = ("no SLURM cluster with a node `localhost` answers (sinfo); start one with "
+                   "`sudo scripts/slurm_cluster.sh start` (and `... stop` after)")
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"CI=true: {message}", pytrace=False)
+        pytest.skip(message)
+    stop = threading.Event()
+    releaser = threading.Thread(target=release_requeued_jobs, args=(stop,), daemon=True)
+    releaser.start()
+    yield state
+    stop.set()
+    releaser.join(timeout=10)
+
+
+def release_requeued_jobs(stop: threading.Event) -> None:
+    """SLURM holds a requeued job for 120 s (its begin time); release the tests' jobs at once."""
+    while not stop.wait(1.0):
+        listed = subprocess.run(["squeue", "-h", "-t", "PD", "-o", "%i|%r|%j"], capture_output=True, text=True)
+        for line in listed.stdout.splitlines():
+            job, reason, name = line.split("|")
+            if reason == "BeginTime" and name == "launch":
+                subprocess.run(["scontrol", "update", f"JobId={job}", "StartTime=now"], capture_output=True)
+
+
+class Sweep:
+    """One `python launch.py -m` of RUN into run_root/<name>, in the background."""
+
+    def __init__(self, root: Path, name: str, seeds: str, *extra: str) -> None:
+        self.root, self.name, self.args = root, name, ["-m", *RUN, *LAUNCHER, f"seed={seeds}", f"sweep={name}",
+                                                       f"run_root={root}", *extra]
+        self.proc: subprocess.Popen | None = None
+        self.start()
+
+    def start(self, *extra: str) -> None:
+        self.proc = subprocess.Popen([sys.executable, str(ROOT / "launch.py"), *self.args, *extra], cwd=ROOT,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+    def finish(self) -> tuple[int, str, str]:
+        try:
+            out, err = self.proc.communicate(timeout=SWEEP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate()
+            subprocess.run(["scancel", "--name=launch"], capture_output=True)
+            pytest.fail(f"sweep {self.name} still running after {SWEEP_TIMEOUT_S} s:\n{out[-3000:]}\n{err[-3000:]}")
+        return self.proc.returncode, out, err
+
+    def run_dir(self, seed: int) -> Path:
+        (found,) = (self.root / self.name).glob(f"td3/*/*/*/seed{seed}")
+        return found
+
+    def record(self, seed: int) -> dict:
+        return json.loads((self.run_dir(seed) / "result.json").read_text())
+
+    def submitted(self) -> list[str]:
+        """The job folders submitit made (one per job, ARRAY_TASK for array tasks)."""
+        folder = self.root / self.name / ".submitit"
+        return sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
+
+
+def slurm_id(record: dict) -> str:
+    """The job's id as scancel takes it: ARRAY_TASK for an array task (22.05's scancel refuses a task's own id)."""
+    ids = record["slurm"]
+    return f"{ids['array_job_id']}_{ids['array_task_id']}" if "array_job_id" in ids else ids["job_id"]
+
+
+def wait_for_checkpoint(sweep: Sweep, seed: int, timeout: float = 300) -> dict:
+    """The record of the seed's run once its first checkpoint exists (the run is then mid-way)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        dirs = list((sweep.root / sweep.name).glob(f"td3/*/*/*/seed{seed}/checkpoint.pt"))
+        if dirs:
+            return json.loads((dirs[0].parent / "result.json").read_text())
+        assert sweep.proc.poll() is None, sweep.proc.communicate()
+        time.sleep(0.1)
+    raise AssertionError(f"no checkpoint of seed {seed} in sweep {sweep.name} after {timeout} s")
+
+
+def job_pid(job_id: str) -> int:
+    """The job's Python process (submitit's runner, not the srun that started it), found by its SLURM_JOB_ID."""
+    for proc in Path("/proc").iterdir():
+        try:
+            argv = (proc / "cmdline").read_bytes().split(b"\0")
+            if (argv[0] == sys.executable.encode() and b"submitit.core._submit" in argv
+                    and f"\0SLURM_JOB_ID={job_id}\0".encode() in b"\0" + (proc / "environ").read_bytes()):
+                return int(proc.name)
+        except (OSError, ValueError):
+            continue
+    raise AssertionError(f"no process of SLURM job {job_id}")
+
+
+def stopped(pid: int) -> bool:
+    """Whether the process is stopped (SIGSTOP) and no signal waits for it; False once it is gone."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    pending = re.findall(r"^(?:SigPnd|ShdPnd):\s*([0-9a-f]+)$", status, re.M)
+    return "\nState:\tT" in status and not any(int(mask, 16) for mask in pending)
+
+
+def hold_until_time_limit_warning(sweep: Sweep, seed: int) -> None:
+    """Stop the run at its first checkpoint until SLURM's time-limit warning comes (slurmstepd sends SIGCONT
+    with it), so that it lands mid-run however fast this machine trains."""
+    pid = job_pid(wait_for_checkpoint(sweep, seed)["slurm"]["job_id"])
+    os.kill(pid, signal.SIGSTOP)
+    deadline = time.monotonic() + 120
+    while stopped(pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGCONT)
+
+
+def node_cpus() -> tuple[int, int]:
+    node = subprocess.run(["scontrol", "show", "node", "localhost"], capture_output=True, text=True).stdout
+    return int(re.search(r"CPUTot=(\d+)", node).group(1)), int(re.search(r"CPUAlloc=(\d+)", node).group(1))
+
+
+def preempt(sweep: Sweep, seed: int) -> None:
+    """A job of partition urgent asks for the free CPUs and one more: SLURM preempts the run's job (partition
+    preemptible, PreemptMode=REQUEUE; the other partitions' jobs are never preempted). Tried again if jobs
+    ending meanwhile made room without preempting."""
+    job = slurm_id(wait_for_checkpoint(sweep, seed))
+    for _ in range(10):
+        total, allocated = node_cpus()
+        urgent = subprocess.run(["sbatch", "--parsable", "-p", "urgent", f"--cpus-per-task={total - allocated + 1}",
+                                 "-o", "/dev/null", "--wrap", "sleep 2"], capture_output=True, text=True, check=True)
+        for _ in range(50):
+            state = subprocess.run(["squeue", "-h", "-j", job, "-o", "%T"], capture_output=True, text=True).stdout
+            if state.strip() != "RUNNING":
+                return
+            time.sleep(0.1)
+        subprocess.run(["scancel", urgent.stdout.strip()], capture_output=True)
+    raise AssertionError(f"job {job} was never preempted")
+
+
+@pytest.fixture(scope="module")
+def sweeps(tmp_path_factory):
+    """All five sweeps with their faults, then the reruns of three; returns (sweeps, {name: (returncode, stdout,
+    stderr)}, {name: the rerun's (returncode, stdout, stderr)}). The sweeps' names keep their runs apart; seeds
+    0-2 of `whole` are the references of every other run of the same seed."""
+    root = tmp_path_factory.mktemp("slurm")
+    runs = {"whole": Sweep(root, "whole", "0,1,2"), "faults": Sweep(root, "faults", "0,1,2"),
+            "preempt": Sweep(root, "preempt", "0", "hydra.launcher.partition=preemptible"),
+            "timelimit": Sweep(root, "timelimit", "1", *ONE_MINUTE, "hydra.launcher.max_num_timeout=5"),
+            "exhausted": Sweep(root, "exhausted", "2", *ONE_MINUTE, "hydra.launcher.max_num_timeout=0")}
+    faults = runs["faults"]
+    actions = [
+        lambda: subprocess.run(["scontrol", "requeue", slurm_id(wait_for_checkpoint(faults, 0))], check=True),
+        lambda: subprocess.run(["scancel", slurm_id(wait_for_checkpoint(faults, 1))], check=True),
+        lambda: os.kill(job_pid(wait_for_checkpoint(faults, 2)["slurm"]["job_id"]), signal.SIGKILL),
+        lambda: preempt(runs["preempt"], 0),
+        lambda: hold_until_time_limit_warning(runs["timelimit"], 1),
+        lambda: hold_until_time_limit_warning(runs["exhausted"], 2),
+    ]
+    errors = []
+
+    def act(action):
+        try:
+            action()
+        except BaseException:  # reported after every sweep has ended
+            errors.append(traceback.format_exc())
+
+    threads = [threading.Thread(target=act, args=(a,)) for a in actions]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=SWEEP_TIMEOUT_S)
+    ended, rerun, submitted = {}, {}, {}
+
+    def finish(name: str, *rerun_with: str) -> None:  # each rerun starts as soon as its sweep has ended
+        ended[name] = runs[name].finish()
+        submitted[name] = runs[name].submitted()
+        if rerun_with:
+            runs[name].start(*rerun_with[1:])
+            rerun[name] = runs[name].finish()
+
+    waits = [threading.Thread(target=finish, args=(name, *extra)) for name, extra in (
+        ("whole", ("rerun",)), ("faults", ("rerun",)), ("exhausted", ("rerun", "hydra.launcher.timeout_min=10")),
+        ("preempt", ()), ("timelimit", ()))]
+    for thread in waits:
+        thread.start()
+    for thread in waits:
+        thread.join()
+    assert not errors, "\n".join(errors)
+    return runs, ended, rerun, submitted["whole"]
+
+
+def assert_equals_reference(runs: dict, sweep: str, seed: int) -> dict:
+    """The run equals the reference run of the same seed, bit for bit, timing columns aside; its record."""
+    done, reference = runs[sweep].run_dir(seed), runs["whole"].run_dir(seed)
+    pd.testing.assert_frame_equal(pd.read_csv(done / "eval.csv").drop(columns=TIMING),
+                                  pd.read_csv(reference / "eval.csv").drop(columns=TIMING))
+    pd.testing.assert_frame_equal(pd.read_csv(done / "train.csv"), pd.read_csv(reference / "train.csv"))
+    record = runs[sweep].record(seed)
+    assert record["status"] == "completed" and record["final_return"] == runs["whole"].record(seed)["final_return"]
+    return record
+
+
+def test_a_sweep_runs_as_one_array_job_with_slurm_ids_in_provenance_and_a_rerun_submits_nothing(sweeps):
+    runs, ended, rerun, submitted_before = sweeps
+    whole = runs["whole"]
+    code, out, err = ended["whole"]
+    assert code == 0, err[-3000:]
+    assert "sweep finished: 3 jobs, 3 completed" in out
+    (array,) = {name.split("_")[0] for name in submitted_before}  # one array job
+    records = [whole.record(seed) for seed in range(3)]
+    assert {r["status"] for r in records} == {"completed"}
+    assert [r["slurm"]["array_job_id"] for r in records] == [array] * 3
+    assert sorted(int(r["slurm"]["array_task_id"]) for r in records) == [0, 1, 2]
+    assert len({r["slurm"]["job_id"] for r in records}) == 3
+    assert {r["torch_threads"] for r in records} == {1}  # threads follows hydra.launcher.cpus_per_task
+    code, out, err = rerun["whole"]
+    assert code == 0, err[-3000:]
+    assert "not launched: 3 job(s) already finished (3 completed)" in out and "submitted" not in out
+    assert "sweep finished: 3 jobs, 3 skipped" in out
+    assert whole.submitted() == submitted_before
+
+
+def test_a_requeue_a_preemption_and_a_time_limit_each_resume_exactly(sweeps):
+    runs, ended, _, _ = sweeps
+    for name in ("preempt", "timelimit"):
+        code, out, err = ended[name]
+        assert code == 0 and "sweep finished: 1 jobs, 1 completed" in out, (name, err[-3000:])
+    requeued = assert_equals_reference(runs, "faults", 0)
+    preempted = assert_equals_reference(runs, "preempt", 0)
+    timed_out = assert_equals_reference(runs, "timelimit", 1)
+    for record, signal_name in ((requeued, "SIGTERM"), (preempted, "SIGTERM"), (timed_out, "SIGUSR2")):
+        first = record["attempts"][0]  # SLURM's SIGTERM (requeue, preemption), USR2 before the time limit
+        assert first["status"] == "interrupted" and first["error"].startswith(f"{signal_name} at step "), first
+        assert 250 <= first["steps"] < 1500 and record["attempts"][-1]["status"] == "completed"
+        assert int(record["slurm"]["restart_count"]) >= 1  # SLURM requeued the same job
+
+
+def test_cancelled_killed_and_out_of_requeue_jobs_end_their_sweeps_with_a_message_and_a_rerun_resumes_them(sweeps):
+    runs, ended, rerun, _ = sweeps
+    code, out, err = ended["faults"]
+    assert code == 1 and "Traceback" not in err, err[-3000:]
+    assert "sweep finished: 3 jobs, 1 completed, 2 interrupted" in out
+    for seed, state in ((1, "CANCELLED"), (2, "FAILED")):  # scancel, SIGKILL
+        assert re.search(rf"{re.escape(str(runs['faults'].run_dir(seed)))}: SLURM job \S+ ended {state} .*; a rerun "
+                         r"resumes it from its checkpoint at step \d+", err), err[-3000:]
+    assert "Rerun the same command" in err
+    code, out, err = ended["exhausted"]
+    assert code == 1 and "Traceback" not in err, err[-3000:]
+    assert "sweep finished: 1 jobs, 1 interrupted" in out
+    assert re.search(rf"{re.escape(str(runs['exhausted'].run_dir(2)))}: SLURM job \S+ reached its time limit .* with "
+                     r"no requeue left \(hydra.launcher.max_num_timeout=0 used up\)", err), err[-3000:]
+
+    code, out, err = rerun["faults"]
+    assert code == 0, err[-3000:]
+    assert "not launched: 1 job(s) already finished (1 completed)" in out and "submitted 2 job(s)" in out
+    assert "sweep finished: 3 jobs, 2 completed, 1 skipped" in out
+    code, out, err = rerun["exhausted"]  # with a longer time limit
+    assert code == 0 and "sweep finished: 1 jobs, 1 completed" in out, err[-3000:]
+    for sweep, seed, how in (("faults", 1, "interrupted"), ("faults", 2, "lost"), ("exhausted", 2, "interrupted")):
+        record = assert_equals_reference(runs, sweep, seed)
+        assert [a["status"] for a in record["attempts"]] == [how, "completed"], (sweep, seed)
