@@ -3,9 +3,12 @@ completed run of the same kind exists yet (rdr/plan.py).
 
 Source: docs/performance.md, "The training loop (HalfCheetah-v5, after learning starts)", measured on
 2026-12-13 on a quiet 2-core AMD EPYC (AVX2) machine, torch 2.13.0+cpu: env steps/s of the whole loop
-(act, env step, buffer add, update), median of 5 rounds at 1 thread and 3 rounds at 2. The loop there
-has no evaluation and no checkpoint, so a real run is somewhat slower; tasks with larger observations
-(Humanoid) are slower too. The completed runs' own rates (result.json) are preferred where they exist.
+(act, env step, buffer add, update), median of 5 rounds at 1 thread and 3 rounds at 2, for TD3, DARC,
+CCEP and CMAES. The other methods were measured side by side with one of those (benchmarks/algo_rates.py,
+2026-12-17, one thread, on the same kind of machine under load, in env steps per CPU-second): their rate is
+that one's times the ratio. The loop there has no evaluation and no checkpoint, so a real run is somewhat
+slower; tasks with larger observations (Humanoid) are slower too. The completed runs' own rates
+(result.json) are preferred where they exist.
 """
 
 from __future__ import annotations
@@ -23,11 +26,19 @@ MEASURED: dict[tuple[str, int], float] = {
 }
 MEASURED_ACTORS = {"td3": 1, "darc": 2, "ccep": 5, "cmaes": 10}
 
-# Algorithms without a measurement of their own, priced as the measured one with the same update shape:
-# SAC like TD3 (one actor, twin critics), the double-actor methods like DARC, TEEN like CCEP (an
-# ensemble of 5), CEPG like CMAES (the same CEM-RL loop).
-PROXY = {"sac": "td3", "gd3": "darc", "tddr": "darc", "serda": "darc", "cal": "darc", "cal_reference": "darc",
-         "teen": "ccep", "cepg": "cmaes"}
+# Methods measured side by side with one of MEASURED's, at their default actor counts: (that method, the median
+# per-round ratio of env steps per CPU-second; min and max of 3 rounds in the comment). docs/performance.md.
+RELATIVE: dict[str, tuple[str, float]] = {
+    "sac": ("td3", 0.628),  # [0.612, 0.663]
+    "gd3": ("darc", 0.123),  # [0.110, 0.123]: its softmax over sampled actions
+    "tddr": ("darc", 0.935),  # [0.803, 1.111]
+    "serda": ("darc", 0.953),  # [0.805, 1.084]; its K-means refit (every 5000 steps) adds about 0.2 %
+    "cal": ("darc", 1.117),  # [0.938, 1.269]: one shared minibatch per step
+    "cal_reference": ("darc", 1.337),  # [1.044, 1.362]
+    "teen": ("ccep", 0.444),  # [0.422, 0.483]
+}
+# Not measured: CEPG is priced as CMAES, the same CEM-RL loop.
+PROXY = {"cepg": "cmaes"}
 
 
 @dataclass(frozen=True)
@@ -41,16 +52,21 @@ class Rate:
 
 def reference_rate(algo: str, n_actors: int, threads: int | None) -> Rate | None:
     """The reference machine's rate for a run of `algo` with `n_actors` actors and `threads` torch threads
-    (None: the table's largest), or None for an algorithm the table cannot price. Actor counts other than
-    the measured one are scaled linearly (an update's cost grows with the number of actor-critic pairs)."""
-    measured = PROXY.get(algo, algo)
+    (None: the table's largest), or None for an algorithm the table cannot price. A RELATIVE method's rate is
+    its base's times the measured ratio (measured at one thread, applied at every count). Actor counts other
+    than the measured one are scaled linearly (an update's cost grows with the number of actor-critic pairs)."""
+    measured, ratio = RELATIVE.get(algo, (PROXY.get(algo, algo), 1.0))
     rows = {t: rate for (name, t), rate in MEASURED.items() if name == measured}
     if not rows:
         return None
     usable = [t for t in rows if threads is None or t <= threads] or [min(rows)]
     t = max(usable)
     ref_actors = MEASURED_ACTORS[measured]
-    label = f"reference: {measured}" + (f" for {algo}" if measured != algo else "") + f", {t} thread(s)"
+    if algo in RELATIVE:
+        label = f"reference: {measured} x {ratio} for {algo} (measured side by side)"
+    else:
+        label = f"reference: {measured}" + (f" for {algo}" if measured != algo else "")
+    label += f", {t} thread(s)"
     if n_actors != ref_actors:
         label += f", scaled from {ref_actors} to {n_actors} actors"
-    return Rate(rows[t] * ref_actors / n_actors, t, label)
+    return Rate(rows[t] * ratio * ref_actors / n_actors, t, label)

@@ -112,11 +112,19 @@ def test_jobs_without_completed_runs_are_priced_from_the_reference_table(tmp_pat
     assert priced.rate.source == "reference: darc, 1 thread(s)"
     assert priced.cpu_hours == pytest.approx(10_000 / 23.2 / 3600)  # demo budget at docs/performance.md's rate
     five = rates.reference_rate("gd3", 5, None)
-    assert five.source == "reference: darc for gd3, 2 thread(s), scaled from 2 to 5 actors"
-    assert five.steps_per_s == pytest.approx(39.0 * 2 / 5) and five.threads == 2
+    assert five.source == "reference: darc x 0.123 for gd3 (measured side by side), 2 thread(s), scaled from 2 to 5 " \
+                          "actors"
+    assert five.steps_per_s == pytest.approx(39.0 * 0.123 * 2 / 5) and five.threads == 2
+    cal = rates.reference_rate("cal", 2, 1)  # CAL has a measured rate of its own, no longer DARC's
+    assert cal.steps_per_s == pytest.approx(23.2 * 1.117) and cal.source.startswith("reference: darc x 1.117 for cal")
+    assert rates.reference_rate("teen", 5, 1).steps_per_s == pytest.approx(27.0 * 0.444)
     assert rates.reference_rate("cepg", 10, 2).threads == 1  # CMAES was measured on one thread only
     assert rates.reference_rate("not_an_algorithm", 2, 1) is None
-    assert set(rates.PROXY.values()) <= set(rates.MEASURED_ACTORS)
+    from rdr.algos import REGISTRY
+
+    bases = {base for base, _ in rates.RELATIVE.values()} | set(rates.PROXY.values())
+    assert bases <= set(rates.MEASURED_ACTORS) and set(REGISTRY) <= {*rates.MEASURED_ACTORS, *rates.RELATIVE,
+                                                                     *rates.PROXY}
 
 
 def test_totals_and_the_launchers_wall_clock(tmp_path):
