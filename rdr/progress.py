@@ -83,7 +83,7 @@ def record_skipped(sweep_dir: Path, plans: list) -> None:
           + ", ".join(f"{n} {state}" for state, n in sorted(counts.items())) + ")", flush=True)
     for plan in plans:
         if plan.detail:  # a diverged run: how to train it after all
-            print(f"  {_shown(plan.run_dir)}: {plan.state}; {plan.detail}", flush=True)
+            print(f"  {shown(plan.run_dir)}: {plan.state}; {plan.detail}", flush=True)
 
 
 def closing_count(sweep_dir: Path) -> str | None:
@@ -120,13 +120,13 @@ class SweepProgress(Callback):
         status, final_return = outcome(run_dir, job_return, self.started)
         entry = {"run_dir": str(run_dir), "status": status, "final_return": final_return, "wall_s": wall}
         done, total = record(Path(config.hydra.sweep.dir), entry)
-        print(job_line(done, total, status, final_return, wall, _shown(run_dir)), flush=True)
+        print(job_line(done, total, status, final_return, wall, shown(run_dir)), flush=True)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         print_closing_count(Path(config.hydra.sweep.dir))
 
 
-def _shown(path: Path) -> Path:
+def shown(path: Path) -> Path:
     """The run directory relative to the working directory when it lies below it."""
     try:
         return path.relative_to(Path.cwd())

@@ -203,15 +203,15 @@ class RdrSlurmLauncher(SlurmLauncher):
             then = "a rerun trains it from step 0 (it left no checkpoint)"
         else:
             then = f"a rerun finds it {plan.state_text}" + (f" ({plan.detail})" if plan.detail else "")
-        lost[i] = f"{plan.run_dir}: {reason}; {then}"
+        lost[i] = f"{progress.shown(plan.run_dir)}: {reason}; {then}"
         wall = time.monotonic() - started
         if counted:
             done, total = progress.count(sweep_dir)
         else:
             done, total = progress.record(sweep_dir, {"run_dir": str(plan.run_dir), "status": "interrupted",
                                                       "final_return": None, "wall_s": wall})
-        print(progress.job_line(done, total, "interrupted", None, wall, plan.run_dir) + f"\n    {reason}; {then}",
-              flush=True)
+        print(progress.job_line(done, total, "interrupted", None, wall, progress.shown(plan.run_dir))
+              + f"\n    {reason}; {then}", flush=True)
         ret = JobReturn(overrides=list(overrides), status=JobStatus.FAILED)
         ret.return_value = SweepIncomplete(lost[i])  # replaced by the whole list once every job is in
         return ret
