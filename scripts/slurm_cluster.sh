@@ -219,10 +219,12 @@ stop() {
   fi
   stop_slurm_daemons
   stop_daemon munged "$MUNGE_PID"
-  local left
-  left=$(pgrep -x 'slurmctld|slurmd|slurmstepd|munged' | tr '\n' ' ' || true)
+  local left=""
+  for name in slurmctld slurmd slurmstepd munged; do
+    left+=$(pgrep -x "$name" | sed "s/\$/ ($name)/" | tr '\n' ' ' || true)
+  done
   if [[ -n $left ]]; then
-    fail "still running after stop: pids $left ($(ps -o comm= -p ${left// /,} | tr '\n' ' '))"
+    fail "still running after stop: pids $left"
   fi
   say "nothing of SLURM or munge runs"
 }

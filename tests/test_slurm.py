@@ -45,27 +45,31 @@ TIMING = ["wall_time_s", "env_steps_per_s"]
 
 
 def sinfo() -> str | None:
+    """The state of the cluster's node `localhost`, or None if no cluster answers within 5 s (sinfo retries for
+    9 s when no controller runs)."""
     try:
         done = subprocess.run(["sinfo", "-h", "-n", "localhost", "-o", "%T"], capture_output=True, text=True,
-                              timeout=15)
+                              timeout=5)
     except (OSError, subprocess.TimeoutExpired):
         return None
     return done.stdout.strip() or None if done.returncode == 0 else None
 
 
+NODE = sinfo()
+NO_CLUSTER = ("no SLURM cluster with a node `localhost` answers (sinfo); start one with "
+              "`sudo scripts/slurm_cluster.sh start` (and `... stop` after)")
+if NODE is None and os.environ.get("CI") != "true":
+    pytest.skip(NO_CLUSTER, allow_module_level=True)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def cluster():
-    state = sinfo()
-    if state is None:
-        message = ("no SLURM cluster with a node `localhost` answers (sinfo); start one with "
-                   "`sudo scripts/slurm_cluster.sh start` (and `... stop` after)")
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI=true: {message}", pytrace=False)
-        pytest.skip(message)
+    if NODE is None:  # under CI=true: .ci/run starts the cluster, so its absence is a failure
+        pytest.fail(f"CI=true: {NO_CLUSTER}", pytrace=False)
     stop = threading.Event()
     releaser = threading.Thread(target=release_requeued_jobs, args=(stop,), daemon=True)
     releaser.start()
-    yield state
+    yield NODE
     stop.set()
     releaser.join(timeout=10)
 
