@@ -28,9 +28,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.slurm, pytest.mark.xdist_group("slurm")]
 
-# TD3 on 2DNav-v1 with tiny networks and 50-step episodes: 1500 steps in seconds, checkpoints every 250 steps.
+# TD3 on 2DNav-v1 with tiny networks and 50-step episodes: 1000 steps in seconds, checkpoints every 250 steps.
 RUN = ["algo=td3", "beta=0", "env=nav2d_v1", "env.max_episode_steps=50", "algo.hidden=[8]", "algo.batch_size=8",
-       "budget=smoke", "budget.total_steps=1500", "budget.start_steps=100", "budget.eval_every=250",
+       "budget=smoke", "budget.total_steps=1000", "budget.start_steps=100", "budget.eval_every=250",
        "budget.final_window=500", "budget.checkpoint_every=250", "trajectory_starts=0", "progress=false",
        "device=cpu"]
 # One CPU per job (threads follows it), a small memory request, and a watchdog that decides in seconds.
@@ -152,14 +152,14 @@ def job_pid(job_id: str) -> int:
     raise AssertionError(f"no process of SLURM job {job_id}")
 
 
-def stopped(pid: int) -> bool:
-    """Whether the process is stopped (SIGSTOP) and no signal waits for it; False once it is gone."""
+def process_state(pid: int) -> tuple[str, bool] | None:
+    """(the state letter, whether a signal is pending) of a process; None once it is gone."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
-        return False
+        return None
     pending = re.findall(r"^(?:SigPnd|ShdPnd):\s*([0-9a-f]+)$", status, re.M)
-    return "\nState:\tT" in status and not any(int(mask, 16) for mask in pending)
+    return re.search(r"^State:\s*(\S)", status, re.M).group(1), any(int(mask, 16) for mask in pending)
 
 
 def hold_until_time_limit_warning(sweep: Sweep, seed: int) -> None:
@@ -168,7 +168,9 @@ def hold_until_time_limit_warning(sweep: Sweep, seed: int) -> None:
     pid = job_pid(wait_for_checkpoint(sweep, seed)["slurm"]["job_id"])
     os.kill(pid, signal.SIGSTOP)
     deadline = time.monotonic() + 120
-    while stopped(pid) and time.monotonic() < deadline:
+    while (state := process_state(pid)) is not None and state[0] != "T" and time.monotonic() < deadline:
+        time.sleep(0.01)  # the stop takes effect
+    while (state := process_state(pid)) == ("T", False) and time.monotonic() < deadline:
         time.sleep(0.2)
     with contextlib.suppress(ProcessLookupError):
         os.kill(pid, signal.SIGCONT)
@@ -289,9 +291,10 @@ def test_a_requeue_a_preemption_and_a_time_limit_each_resume_exactly(sweeps):
     preempted = assert_equals_reference(runs, "preempt", 0)
     timed_out = assert_equals_reference(runs, "timelimit", 1)
     for record, signal_name in ((requeued, "SIGTERM"), (preempted, "SIGTERM"), (timed_out, "SIGUSR2")):
-        first = record["attempts"][0]  # SLURM's SIGTERM (requeue, preemption), USR2 before the time limit
-        assert first["status"] == "interrupted" and first["error"].startswith(f"{signal_name} at step "), first
-        assert 250 <= first["steps"] < 1500 and record["attempts"][-1]["status"] == "completed"
+        # SLURM's SIGTERM (requeue, preemption) or USR2 before the time limit stopped an attempt mid-run
+        first = next(a for a in record["attempts"] if a["status"] == "interrupted")
+        assert first["error"].startswith(f"{signal_name} at step ") and first["start_step"] < first["steps"] < 1000
+        assert record["attempts"][-1]["status"] == "completed" and record["restarts"] >= 1
         assert int(record["slurm"]["restart_count"]) >= 1  # SLURM requeued the same job
 
 

@@ -122,26 +122,34 @@ class RdrSlurmLauncher(SlurmLauncher):
         jobs = executor.map_array(self, *zip(*job_params))
         print(f"submitted {len(jobs)} job(s) to SLURM as job {jobs[0].job_id.split('_')[0]}; their logs: "
               f"{jobs[0].paths.folder.parent}", flush=True)
-        return self.wait(jobs, [list(o) for o in job_overrides], sweep_dir)
+        return Watch(self, jobs, [list(o) for o in job_overrides], sweep_dir).wait()
 
-    def wait(self, jobs: list, job_overrides: list[list[str]], sweep_dir: Path) -> list[JobReturn]:
+
+class Watch:
+    """One launch's jobs while the launcher waits for them: their results, or the watchdog's verdict."""
+
+    def __init__(self, launcher: RdrSlurmLauncher, jobs: list, job_overrides: list[list[str]], sweep_dir: Path):
+        self.launcher, self.jobs, self.job_overrides, self.sweep_dir = launcher, jobs, job_overrides, sweep_dir
+        self.returns: dict[int, JobReturn] = {}
+        self.lost: dict[int, str] = {}  # job index -> the message naming its run and where a rerun takes it
+        self.started = time.monotonic()
+
+    def wait(self) -> list[JobReturn]:
         """Each job's JobReturn once its result file appears, or once the watchdog gives it up."""
-        returns: dict[int, JobReturn] = {}
-        lost: dict[int, str] = {}
         ended_since: dict[int, float] = {}
         held: set[int] = set()
-        started, next_poll = time.monotonic(), 0.0
-        arrays = {job.job_id.split("_")[0] for job in jobs}
-        while len(returns) < len(jobs):
-            for i, job in enumerate(jobs):
-                if i not in returns and job.paths.result_pickle.exists():
-                    returns[i] = self.job_return(job, job_overrides[i], sweep_dir, started, lost, i)
+        arrays = {job.job_id.split("_")[0] for job in self.jobs}
+        next_poll = 0.0
+        while len(self.returns) < len(self.jobs):
+            for i, job in enumerate(self.jobs):
+                if i not in self.returns and job.paths.result_pickle.exists():
+                    self.returns[i] = self.finished(i)
             now = time.monotonic()
-            if len(returns) < len(jobs) and now >= next_poll:
-                next_poll = now + self.poll_s
+            if len(self.returns) < len(self.jobs) and now >= next_poll:
+                next_poll = now + self.launcher.poll_s
                 states = squeue_states(arrays)
-                for i, job in enumerate(jobs):
-                    if i in returns or states is None:
+                for i, job in enumerate(self.jobs):
+                    if i in self.returns or states is None:
                         continue
                     state = states.get(job.job_id)
                     if state is not None and state.state not in ENDED:
@@ -151,50 +159,56 @@ class RdrSlurmLauncher(SlurmLauncher):
                             print(f"SLURM holds job {job.job_id} ({state.state}, {state.reason}): "
                                   f"`scontrol release {job.job_id}` lets it run, `scancel {job.job_id}` gives it up",
                                   flush=True)
-                    elif now - ended_since.setdefault(i, now) >= self.result_wait_s:
+                    elif now - ended_since.setdefault(i, now) >= self.launcher.result_wait_s:
                         why = f"ended {state.state} ({WHY.get(state.state, state.reason)})" if state else \
                             f"ended ({WHY[None]})"
-                        reason = f"SLURM job {job.job_id} {why} without a result; its log: {job.paths.stderr}"
-                        returns[i] = self.give_up(job_overrides[i], reason, sweep_dir, started, lost, i)
+                        self.returns[i] = self.give_up(i, f"SLURM job {job.job_id} {why} without a result; its log: "
+                                                          f"{job.paths.stderr}")
             time.sleep(1.0)
-        if lost:
+        if self.lost:
             error = SweepIncomplete(
-                f"{len(lost)} of {len(jobs)} job(s) ended without finishing their run:\n"
-                + "\n".join(f"  {message}" for message in lost.values())
+                f"{len(self.lost)} of {len(self.jobs)} job(s) ended without finishing their run:\n"
+                + "\n".join(f"  {message}" for message in self.lost.values())
                 + "\nRerun the same command: completed runs are skipped, and these resume where they stopped.")
-            for i in lost:
-                returns[i].return_value = error
-        return [returns[i] for i in range(len(jobs))]
+            for i in self.lost:
+                self.returns[i].return_value = error
+        return [self.returns[i] for i in range(len(self.jobs))]
 
-    def job_return(self, job, overrides: list[str], sweep_dir: Path, started: float, lost: dict, i: int) -> JobReturn:
-        """The job's own JobReturn; a job submitit gave up on (no requeue left) is reported as lost."""
+    def finished(self, i: int) -> JobReturn:
+        """The job's own JobReturn; a job submitit gave up on (no requeue left after a time limit, or an error
+        outside the run) is reported as lost."""
         from submitit.core.utils import UncompletedJobError
 
+        job = self.jobs[i]
         try:
-            ret = job.results()[0]
-        except UncompletedJobError as err:  # raised outside the run (a signal before it started): no ledger line
-            first = str(err).strip().splitlines()
-            reason = f"SLURM job {job.job_id} failed outside the run ({first[-1] if first else err}); its log: " \
-                     f"{job.paths.stderr}"
-            return self.give_up(overrides, reason, sweep_dir, started, lost, i)
-        if ret.status == JobStatus.FAILED and isinstance(ret._return_value, UncompletedJobError):
-            limit = self.params.get("max_num_timeout")
-            reason = (f"SLURM job {job.job_id} reached its time limit (hydra.launcher.timeout_min="
-                      f"{self.params.get('timeout_min')}) with no requeue left (hydra.launcher.max_num_timeout={limit} "
-                      "used up); raise either so the run can finish")
-            self.give_up(overrides, reason, sweep_dir, started, lost, i, counted=True)
+            ret = job.results()[0]  # the run's own JobReturn: its process counted it in the ledger
+        except UncompletedJobError as err:  # raised outside the run (a signal before it started)
+            ret, error = None, err
+        else:
+            error = ret._return_value if ret.status == JobStatus.FAILED else None
+        if not isinstance(error, UncompletedJobError):
             return ret
-        return ret
+        params = self.launcher.params
+        if "timed-out" in str(error):
+            reason = (f"SLURM job {job.job_id} reached its time limit (hydra.launcher.timeout_min="
+                      f"{params.get('timeout_min')}) with no requeue left (hydra.launcher.max_num_timeout="
+                      f"{params.get('max_num_timeout')} used up); raise either so the run can finish")
+        else:
+            lines = str(error).strip().splitlines()
+            reason = f"SLURM job {job.job_id} failed outside the run ({lines[-1] if lines else error}); its log: " \
+                     f"{job.paths.stderr}"
+        given_up = self.give_up(i, reason, counted=ret is not None)
+        return ret if ret is not None else given_up
 
-    def give_up(self, overrides: list[str], reason: str, sweep_dir: Path, started: float, lost: dict, i: int,
-                counted: bool = False) -> JobReturn:
+    def give_up(self, i: int, reason: str, counted: bool = False) -> JobReturn:
         """Record a job that ended without finishing its run: in the ledger (unless its own process already
         counted it), one line on the terminal, and a failed JobReturn."""
         from hydra_plugins.rdr_sweeper.union_sweeper import job_hydra_config
         from rdr import progress
         from rdr.plan import NEW, RESUME, plan_job
 
-        cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
+        overrides = self.job_overrides[i]
+        cfg = self.launcher.hydra_context.config_loader.load_sweep_config(self.launcher.config, list(overrides))
         with job_hydra_config(cfg):
             plan = plan_job(overrides, cfg, priced=False)
         if plan.state == RESUME:
@@ -203,15 +217,15 @@ class RdrSlurmLauncher(SlurmLauncher):
             then = "a rerun trains it from step 0 (it left no checkpoint)"
         else:
             then = f"a rerun finds it {plan.state_text}" + (f" ({plan.detail})" if plan.detail else "")
-        lost[i] = f"{progress.shown(plan.run_dir)}: {reason}; {then}"
-        wall = time.monotonic() - started
+        self.lost[i] = f"{progress.shown(plan.run_dir)}: {reason}; {then}"
+        wall = time.monotonic() - self.started
         if counted:
-            done, total = progress.count(sweep_dir)
+            done, total = progress.count(self.sweep_dir)
         else:
-            done, total = progress.record(sweep_dir, {"run_dir": str(plan.run_dir), "status": "interrupted",
-                                                      "final_return": None, "wall_s": wall})
+            done, total = progress.record(self.sweep_dir, {"run_dir": str(plan.run_dir), "status": "interrupted",
+                                                           "final_return": None, "wall_s": wall})
         print(progress.job_line(done, total, "interrupted", None, wall, progress.shown(plan.run_dir))
               + f"\n    {reason}; {then}", flush=True)
         ret = JobReturn(overrides=list(overrides), status=JobStatus.FAILED)
-        ret.return_value = SweepIncomplete(lost[i])  # replaced by the whole list once every job is in
+        ret.return_value = SweepIncomplete(self.lost[i])  # replaced by the whole list once every job is in
         return ret
