@@ -25,8 +25,8 @@ hydra:
     cluster_parallelism: null  # jobs your cluster actually runs for you at once (QOS / account limits): the
                              # dry run's wall-clock uses the smaller of the two; null = array_parallelism
     max_num_timeout: 20      # requeues allowed after time limits; each resumes from its checkpoint
-    signal_delay_s: 180      # USR2 this long before the time limit: enough for a checkpoint (SLURM may send it
-                             # up to 60 s earlier)
+    signal_delay_s: 180      # USR2 this long before the time limit: enough for a checkpoint (slurmctld checks
+                             # limits every 30 s, so it may come up to 30 s earlier)
     partition: null          # and account, qos: null = the cluster's defaults
     account: null
     qos: null
