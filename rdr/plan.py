@@ -25,7 +25,7 @@ from rdr.rates import SOURCE as REFERENCE_SOURCE
 from rdr.rates import Rate, reference_rate
 from rdr.records import RESULT, RunDirectory, RunDirectoryConflict
 from rdr.train import identity_of, skip_reason
-from rdr.validation import task_config
+from rdr.validation import resolve_device, task_config
 
 NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY = (
     "new", "resume", "completed", "diverged (skipped)", "conflicting config", "running now")
@@ -147,7 +147,8 @@ def plan_job(overrides: list[str], cfg: DictConfig, priced: bool = True) -> JobP
     config = task_config(cfg)
     n_actors = actor_count(config.n_actors, config.algo.default_actors)
     directory = RunDirectory(job_dir(cfg))
-    state, step, detail = job_state(directory, identity_of(config, n_actors), config.retry)
+    device_type = resolve_device(config.device, here=False).type  # part of the identity, as run() decides it
+    state, step, detail = job_state(directory, identity_of(config, n_actors, device_type), config.retry)
     rate = None
     if priced and state in (NEW, RESUME):
         root = Path(config.run_root).absolute()

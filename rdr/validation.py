@@ -31,7 +31,9 @@ def _require(ok: bool, message: str) -> None:
         raise ConfigError(message)
 
 
-def resolve_device(requested: str) -> torch.device:
+def resolve_device(requested: str, here: bool = True) -> torch.device:
+    """The device a run asks for; `here=False` (a job that runs on another machine, e.g. a SLURM node) checks
+    only the spelling, since this machine's GPUs say nothing about the node's (auto: this machine's guess)."""
     if requested == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
@@ -39,7 +41,7 @@ def resolve_device(requested: str) -> torch.device:
     except RuntimeError:
         raise ConfigError(f"device={requested!r}: use auto, cpu, cuda or cuda:N") from None
     _require(device.type in ("cpu", "cuda"), f"device={requested!r}: use auto, cpu, cuda or cuda:N")
-    if device.type == "cuda":
+    if device.type == "cuda" and here:
         _require(torch.cuda.is_available(), f"device={requested!r}, but this torch build sees no CUDA device "
                  f"(torch {torch.__version__}); use device=cpu or device=auto")
         count = torch.cuda.device_count()
@@ -129,8 +131,9 @@ def check_paths(cfg: Config) -> None:
                  "no '/' or '\\')")
 
 
-def validate(cfg: Config) -> tuple[int, torch.device]:
-    """Raise ConfigError on the first bad value; return the actor count and the device to use."""
+def validate(cfg: Config, device_here: bool = True) -> tuple[int, torch.device]:
+    """Raise ConfigError on the first bad value; return the actor count and the device to use (device_here=False:
+    the run trains on another machine, whose devices are checked there; see resolve_device)."""
     check_numbers(cfg)
     n_actors = actor_count(cfg.n_actors, cfg.algo.default_actors)
     check_paths(cfg)
@@ -155,7 +158,7 @@ def validate(cfg: Config) -> tuple[int, torch.device]:
              f"env.max_episode_steps={cfg.env.max_episode_steps}: must be >= 1 or null")
     problems = tracking.problems(cfg)
     _require(not problems, "; ".join(problems))
-    return n_actors, resolve_device(cfg.device)
+    return n_actors, resolve_device(cfg.device, device_here)
 
 
 def task_config(cfg: DictConfig) -> Config:
@@ -166,9 +169,9 @@ def task_config(cfg: DictConfig) -> Config:
     return OmegaConf.to_object(task)
 
 
-def check_composed(cfg: DictConfig) -> None:
+def check_composed(cfg: DictConfig, device_here: bool = True) -> None:
     """Validate a config as Hydra composes it for one job (the sweeper checks every job this way)."""
-    validate(task_config(cfg))
+    validate(task_config(cfg), device_here)
 
 
 class ValidateBeforeLaunch(Callback):

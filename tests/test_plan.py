@@ -203,3 +203,18 @@ def test_completed_runs_price_only_jobs_of_their_algorithm_task_and_thread_count
                             {"torch_threads": 2, "start_step": 300, "steps": 300, "wall_time_s": 0.0}]}
     assert plan.rates_by_threads(resumed) == {1: 15.0, 2: 40.0}
     assert plan.rates_by_threads({"env_steps_per_s": 12.5, "torch_threads": 2}) == {2: 12.5}
+
+
+def test_a_slurm_sweep_may_ask_for_cuda_from_a_machine_without_one_and_plans_it_as_run_would(sweep_dir):
+    """The jobs train on the cluster's GPU nodes: the sweeper checks device=cuda's spelling, the job its GPU. A
+    CPU run is no completed run of a CUDA job (run() refuses it), so the sweep would launch it, not skip it."""
+    from rdr.validation import ConfigError, check_composed
+
+    cuda = compose_job(*job(sweep_dir, 0), "device=cuda", "launcher=slurm")
+    check_composed(cuda, device_here=False)
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="device='cuda', but this torch build sees no CUDA device"):
+            check_composed(cuda)
+    planned = plan.plan_job([], cuda, priced=False)
+    assert planned.state == plan.CONFLICT and "device_type" in planned.detail
+    assert plan.plan_job([], compose_job(*job(sweep_dir, 0)), priced=False).state == plan.COMPLETED

@@ -38,7 +38,7 @@ from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 
 @dataclass
@@ -100,12 +100,14 @@ class UnionSweeper(BasicSweeper):
         from rdr.validation import ConfigError, check_composed  # the training side owns what is valid
 
         problems, configs = [], []
+        # SLURM jobs train on the cluster's nodes: a GPU there is checked by the job, not on this (login) node
+        device_here = "Slurm" not in str(OmegaConf.select(self.config, "hydra.launcher._target_") or "")
         for job in jobs:
             cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(job))
             configs.append(cfg)
             try:
                 with job_hydra_config(cfg):
-                    check_composed(cfg)
+                    check_composed(cfg, device_here)
             except ConfigError as err:
                 problems.append(f"  {' '.join(job)}\n    {err}")
         if problems:
