@@ -69,14 +69,17 @@ def tree(root: Path) -> list:
     return sorted((str(p), p.stat().st_mtime_ns) for p in root.rglob("*"))
 
 
-def test_dry_run_of_a_sweep_reports_each_job_and_creates_nothing(sweep_dir):
-    """Through launch.py under Python 3.14's argparse help check (reproduced in py314_argparse.py)."""
+def test_dry_run_of_a_slurm_sweep_reports_each_job_and_creates_nothing(sweep_dir):
+    """Through launch.py under Python 3.14's argparse help check (reproduced in py314_argparse.py), with
+    launcher=slurm: its `threads` follows hydra.launcher.cpus_per_task (1 here, where the default is 2 on two
+    cores), so seed 0's one-thread run prices the jobs."""
     from rdr import progress
 
     progress.start(sweep_dir / "plan", 2)  # the ledger of an earlier real sweep: a dry run does not report it
     progress.record(sweep_dir / "plan", {"status": "completed"})
     before = tree(sweep_dir)
-    args = ["-m", *job(sweep_dir, "0,1,2,3"), "hydra.sweeper.dry_run=true"]
+    slurm = ["launcher=slurm", "hydra.launcher.cpus_per_task=1", "hydra.launcher.cluster_parallelism=1"]
+    args = ["-m", *[o for o in job(sweep_dir, "0,1,2,3") if o != "threads=1"], *slurm, "hydra.sweeper.dry_run=true"]
     code = ("import sys, runpy, py314_argparse; py314_argparse.install(); "
             f"sys.argv = ['launch.py', *{args!r}]; runpy.run_path('launch.py', run_name='__main__')")
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
@@ -101,11 +104,12 @@ def test_dry_run_of_a_sweep_reports_each_job_and_creates_nothing(sweep_dir):
     assert "(1 differing key: seed: stored 0, requested 3)" in line(3)
     assert "sweep finished" not in out
     assert " algo=td3 beta=0 env=nav2d_v1 seed=2 budget=smoke " in line(2)  # the job's overrides
-    assert f"[1] measured: median of 2 completed runs under {sweep_dir}" in out  # seed 0's record twice
+    assert f"[1] measured: median of 2 completed runs of td3 on nav2d_v1 with 1 thread under {sweep_dir}" in out
     assert "[1]" in line(1) and "[1]" in line(2)
     for state in ("new: 1 job", "resume: 1 job", "completed: 1 job", "conflicting config: 1 job, would"):
         assert f"  {state}" in out
-    wall = re.search(r"launcher basic, 1 job at a time: 2 to run, about (\S+) h wall-clock", out)
+    wall = re.search(r"launcher SLURM \(the smaller of array_parallelism 64 and cluster_parallelism 1\), 1 job "
+                     r"at a time: 2 to run, about (\S+) h wall-clock", out)
     assert float(wall.group(1)) == pytest.approx(400 * per_step / completed["torch_threads"], rel=0.01)
 
 
@@ -116,11 +120,19 @@ def test_jobs_without_completed_runs_are_priced_from_the_reference_table(tmp_pat
     assert priced.rate.source == "reference: darc, 1 thread"
     assert priced.cpu_hours == pytest.approx(10_000 / 23.2 / 3600)  # demo budget at docs/performance.md's rate
     five = rates.reference_rate("gd3", 5, None)
-    assert five.source == "reference: darc for gd3, 2 threads, scaled from 2 to 5 actors"
-    assert five.steps_per_s == pytest.approx(39.0 * 2 / 5) and five.threads == 2
+    assert five.source == "reference: darc x 0.123 for gd3 (measured side by side), 2 threads, scaled from 2 to 5 " \
+                          "actors"
+    assert five.steps_per_s == pytest.approx(39.0 * 0.123 * 2 / 5) and five.threads == 2
+    cal = rates.reference_rate("cal", 2, 1)  # CAL has a measured rate of its own, no longer DARC's
+    assert cal.steps_per_s == pytest.approx(23.2 * 1.117) and cal.source.startswith("reference: darc x 1.117 for cal")
+    assert rates.reference_rate("teen", 5, 1).steps_per_s == pytest.approx(27.0 * 0.444)
     assert rates.reference_rate("cepg", 10, 2).threads == 1  # CMAES was measured on one thread only
     assert rates.reference_rate("not_an_algorithm", 2, 1) is None
-    assert set(rates.PROXY.values()) <= set(rates.MEASURED_ACTORS)
+    from rdr.algos import REGISTRY
+
+    bases = {base for base, _ in rates.RELATIVE.values()} | set(rates.PROXY.values())
+    assert bases <= set(rates.MEASURED_ACTORS) and set(REGISTRY) <= {*rates.MEASURED_ACTORS, *rates.RELATIVE,
+                                                                     *rates.PROXY}
 
 
 def test_totals_and_the_launchers_wall_clock(tmp_path):
@@ -142,10 +154,15 @@ def test_launcher_parallelism_comes_from_the_launcher_config():
     from rdr.config import cpu_count
 
     cores = cpu_count()
-    for launcher, expected in [(None, ("basic", 1)), ("local", ("joblib", cores)), ("slurm", ("submitit (SLURM)", 64)),
+    for launcher, expected in [(None, ("basic", 1)), ("local", ("joblib", cores)),
                                ("submitit_local", ("submitit (local)", cores))]:
         cfg = compose_job(*([f"launcher={launcher}"] if launcher else []))
         assert plan.launcher_parallelism(cfg.hydra, 100) == expected
+    name, n = plan.launcher_parallelism(compose_job("launcher=slurm").hydra, 100)
+    assert n == 64 and "cluster_parallelism, the jobs your cluster runs for you at once, is not set" in name
+    cfg = compose_job("launcher=slurm", "hydra.launcher.cluster_parallelism=40")
+    assert plan.launcher_parallelism(cfg.hydra, 100) == (
+        "SLURM (the smaller of array_parallelism 64 and cluster_parallelism 40)", 40)
 
 
 def test_a_locked_run_directory_reads_as_running_now(tmp_path):
@@ -192,3 +209,32 @@ def test_a_conflicting_job_names_every_key_that_differs_as_the_refusal_does(swee
     assert state == plan.CONFLICT and len(differing) == 4
     assert detail == "4 differing keys: " + "; ".join(differing)
     assert "beta: stored 0.0, requested 0.5" in detail and "budget.total_steps: stored 300, requested 9" in detail
+
+
+def test_completed_runs_price_only_jobs_of_their_algorithm_task_and_thread_count(sweep_dir):
+    same = plan.plan_job([], compose_job(*job(sweep_dir, 2)))  # one thread, as seed 0's run
+    assert same.rate.source == f"measured: median of 2 completed runs of td3 on nav2d_v1 with 1 thread under " \
+                               f"{sweep_dir}"
+    two = plan.plan_job([], compose_job(*[o for o in job(sweep_dir, 2) if o != "threads=1"], "threads=2"))
+    assert two.rate.source == "reference: td3, 2 threads"
+    # each attempt counts at its own thread count; a record from before attempts were kept, at its top level
+    resumed = {"attempts": [{"torch_threads": 1, "start_step": 0, "steps": 150, "wall_time_s": 10.0},
+                            {"torch_threads": 2, "start_step": 100, "steps": 300, "wall_time_s": 5.0},
+                            {"torch_threads": 2, "start_step": 300, "steps": 300, "wall_time_s": 0.0}]}
+    assert plan.rates_by_threads(resumed) == {1: 15.0, 2: 40.0}
+    assert plan.rates_by_threads({"env_steps_per_s": 12.5, "torch_threads": 2}) == {2: 12.5}
+
+
+def test_a_slurm_sweep_may_ask_for_cuda_from_a_machine_without_one_and_plans_it_as_run_would(sweep_dir):
+    """The jobs train on the cluster's GPU nodes: the sweeper checks device=cuda's spelling, the job its GPU. A
+    CPU run is no completed run of a CUDA job (run() refuses it), so the sweep would launch it, not skip it."""
+    from rdr.validation import ConfigError, check_composed
+
+    cuda = compose_job(*job(sweep_dir, 0), "device=cuda", "launcher=slurm")
+    check_composed(cuda, device_here=False)
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="device='cuda', but this torch build sees no CUDA device"):
+            check_composed(cuda)
+    planned = plan.plan_job([], cuda, priced=False)
+    assert planned.state == plan.CONFLICT and "device_type" in planned.detail
+    assert plan.plan_job([], compose_job(*job(sweep_dir, 0)), priced=False).state == plan.COMPLETED
