@@ -18,6 +18,7 @@ import random
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
@@ -28,7 +29,7 @@ import torch
 from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf
 
-from rdr import checkpoint, devices, digests, tracking
+from rdr import attempts, checkpoint, devices, digests, tracking
 from rdr.config import Config, run_path
 from rdr.identity import identity_of
 from rdr.records import RunDirectory, provenance
@@ -104,9 +105,13 @@ def default_run_dir(cfg: Config) -> Path:
 
 
 def hydra_run_dir() -> Path | None:
+    """The directory Hydra made for this job; None outside a Hydra job (a HydraConfig left by compose() in
+    the same process has no output directory)."""
     from hydra.core.hydra_config import HydraConfig
 
-    return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else None
+    if not HydraConfig.initialized() or OmegaConf.is_missing(HydraConfig.get().runtime, "output_dir"):
+        return None
+    return Path(HydraConfig.get().runtime.output_dir)
 
 
 def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequence[RowSink] = ()) -> float:
@@ -144,7 +149,7 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
                 found = None if config.retry == "restart" else checkpoint.find(
                     directory, identity, restore=lambda verified: _restore(build, verified))
                 directory.adopt_hydra_files()
-                return _train_in(directory, config, n_actors, placed, identity, found,
+                return _train_in(directory, config, n_actors, placed, identity, stored, found,
                                  found.restored if found else build)
     except CompactHydraException:  # busy, another experiment's files, a checkpoint that fails verification
         directory.discard_hydra_files()
@@ -237,14 +242,17 @@ class StorageFailed(RuntimeError, CompactHydraException):
 
 
 def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict,
-              found: checkpoint.Verified | None, trainer: Trainer | Callable[[], Trainer]) -> float:
+              stored: dict | None, found: checkpoint.Verified | None,
+              trainer: Trainer | Callable[[], Trainer]) -> float:
     """Train the run to its budget (`trainer`: restored from `found`, or a factory of a fresh one) and record how it
     ended."""
     record = _record(cfg, n_actors, device, identity, found, directory)
+    attempts.begin(record, stored, found.step if found is not None else 0)
     directory.write_result(record)
     with PreemptionGuard() as guard:
         try:
             trainer = trainer if isinstance(trainer, Trainer) else trainer()
+            trainer.sinks.append(attempts.Progress(directory, record))
             _resume(directory, found, record)
             with tracking.open_trackers(cfg, directory.path, trainer.progress.step) as trackers:
                 trainer.sinks.append(trackers)
@@ -254,12 +262,12 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             _complete(directory, cfg, trainer, record)
         except Preempted as stop:
             record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
-            _write_final_record(directory, record)
+            _write_final_record(directory, record, trainer)
             print(f"{stop}: rerun the same command to resume {directory.path}")
             guard.pass_on(stop.signum)
         except StopRun as stop:
             record.update(status=stop.status, error=str(stop), steps=trainer.progress.step, finished_at=_now())
-            _write_final_record(directory, record)
+            _write_final_record(directory, record, trainer)
             if not cfg.keep_checkpoint:
                 directory.remove_checkpoint()  # a stopped run is not resumed; its replay buffer can be GBs
             raise
@@ -267,8 +275,9 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             status = "diverged" if isinstance(err, Diverged) else "failed"
             steps = trainer.progress.step if isinstance(trainer, Trainer) else 0
             record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
-                          steps=steps, finished_at=_now())
-            recorded = _write_final_record(directory, record)
+                          steps=steps, finished_at=_now(), final_return=None)  # a completion that failed included
+            record.pop(digests.FILES_KEY, None)
+            recorded = _write_final_record(directory, record, trainer)
             if isinstance(err, (OSError, CheckpointError)):
                 raise StorageFailed(_storage_message(directory, err, recorded)) from err
             raise
@@ -286,7 +295,8 @@ def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: di
                   file=sys.stderr)
     checkpoint.save(directory.agent_path, trainer.agent.state_dict())
     record.update(status="completed", final_return=trainer.final_return(), steps=trainer.progress.step,
-                  wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
+                  finished_at=_now())
+    attempts.close(record, trainer.wall_time)
     record[digests.FILES_KEY] = digests.vouched_files(directory.path)
     directory.write_result(record)
     if not cfg.keep_checkpoint:
@@ -301,8 +311,11 @@ def _storage_message(directory: RunDirectory, err: BaseException, recorded: bool
             "writable) and rerun the same command: it resumes from the last good checkpoint.")
 
 
-def _write_final_record(directory: RunDirectory, record: dict) -> bool:
+def _write_final_record(directory: RunDirectory, record: dict, trainer: Trainer | Callable[[], Trainer]) -> bool:
     """Record how the run ended; if even that fails (disk full), say so without hiding the first error."""
+    # None: the attempt ended before its loop began (or before its trainer was built)
+    started = trainer.started_at if isinstance(trainer, Trainer) else None
+    attempts.close(record, None if started is None else time.perf_counter() - started)
     try:
         directory.write_result(record)
     except OSError as err:
