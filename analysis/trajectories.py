@@ -27,7 +27,7 @@ from analysis.figures import save_figure
 from analysis.grids import env_label, method_label
 from analysis.layout import new_figure
 from analysis.runs import find_run_dirs
-from rdr.digests import read_npz
+from rdr.digests import FILES_KEY, NotAsWritten, completed_run_problems, read_npz
 
 FORMAT_VERSION = 1  # of rdr/trajectories.py's files
 TRAJECTORY_DIR = "trajectories"
@@ -79,6 +79,11 @@ def load_run(run_dir: Path, step: int | None = None) -> RunTrajectories:
     elif step not in steps:
         raise FileNotFoundError(f"{run_dir} has no trajectories at step {step}; recorded: {steps}")
     result = json.loads((run_dir / "result.json").read_text())
+    if result.get("status") == "completed":  # a vouched file deleted would silently make an earlier step the latest
+        vouched = [name for name in result.get(FILES_KEY) or {} if name.startswith(f"{TRAJECTORY_DIR}/")]
+        damaged = completed_run_problems(run_dir, result, only=vouched) if vouched else []
+        if damaged:
+            raise NotAsWritten(damaged[0])
     npz = read_npz(run_dir / TRAJECTORY_DIR / f"step{step}.npz")
     if int(npz["format"]) != FORMAT_VERSION:
         raise ValueError(f"{run_dir}: trajectory format {int(npz['format'])}, this code reads {FORMAT_VERSION}")

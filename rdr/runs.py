@@ -42,8 +42,10 @@ def load_config(run_dir: str | Path) -> Config:
 
 
 def agent_file(run_dir: str | Path) -> Path:
-    """agent.pt if the run completed, else its checkpoint.pt."""
+    """agent.pt if the run completed (never an older checkpoint in its place), else its checkpoint.pt."""
     run_dir = Path(run_dir)
+    if json.loads((run_dir / RESULT).read_text()).get("status") == "completed":
+        return run_dir / AGENT  # checked against the record before it is loaded
     for name in (AGENT, CHECKPOINT):
         if (run_dir / name).is_file():
             return run_dir / name

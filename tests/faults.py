@@ -257,6 +257,24 @@ def remedy(path: Path, message: str, backup: Path) -> tuple[str, ...]:
     raise AssertionError(f"no remedy found in: {message}")
 
 
+def loaders_refuse(path: Path) -> bool:
+    """Whether the loaders of what the analysis does not read, agent.pt (rdr-render) and the trajectory files,
+    refuse the damaged one with a message naming it."""
+    from analysis.trajectories import load_run
+    from rdr.digests import NotAsWritten
+    from rdr.runs import load_agent
+    from rdr.safeload import Unreadable
+
+    for load in (load_agent, load_run):
+        try:
+            with contextlib.redirect_stderr(io.StringIO()):
+                load(path)
+        except (NotAsWritten, Unreadable, FileNotFoundError) as err:
+            if str(path) in str(err):
+                return True
+    return False
+
+
 def judge(kind: str, path: Path, backup: Path, whole: Path, first: Rerun, before: dict[str, str] | None) -> Outcome:
     """Apply the rule to the first rerun after a fault (`before`: the directory's files before it, where a refusal
     must leave them unchanged)."""
@@ -269,7 +287,8 @@ def judge(kind: str, path: Path, backup: Path, whole: Path, first: Rerun, before
             return Outcome(kind, "", "exact")
         warned = [line for line in first.stderr.splitlines() if line.startswith("warning:") and str(path) in line]
         runset = load_runs([path]) if (path / "result.json").is_file() else None
-        if not (warned and runset is not None and runset.skipped and not runset.runs):
+        left_out = runset is not None and runset.skipped and not runset.runs
+        if not (warned and (left_out or loaders_refuse(path))):
             return Outcome(kind, "", "failure", f"not exact ({why_not}), and no refusal naming a file: "
                            f"{first.stderr[-500:]}")
         message = "\n".join(warned)  # a completed run skipped with its damage named; analysis leaves it out
