@@ -143,14 +143,16 @@ def test_a_sweep_with_a_non_finite_float_or_a_bad_seed_runs_nothing(tmp_path):
     assert not list(tmp_path.rglob("result.json"))
 
 
-def test_sweeping_the_checkpoint_cadence_runs_one_experiment_in_one_directory(tmp_path):
+def test_sweeping_only_a_runtime_key_is_refused_before_launch(tmp_path):
+    """budget.checkpoint_every=100,300 is one experiment in one directory: run in parallel the second job would be
+    refused as busy, one after the other skipped with the first one's settings; the sweep is refused up front."""
     done = launch("-m", "budget.checkpoint_every=100,300", "budget=smoke", *SMALL, f"run_root={tmp_path}",
                   "progress=false", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-2000:]
-    (result,) = tmp_path.rglob("result.json")
-    assert result.parent == tmp_path / "default" / "darc" / "nav2d_v1" / "beta0.001-n2" / SMALL_SEGMENT / "seed0"
-    assert done.stdout.count("skipped:") == 1  # the second job is the same experiment, already completed
-    assert "[2/2] skipped" in done.stdout
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    run = tmp_path / "default" / "darc" / "nav2d_v1" / "beta0.001-n2" / SMALL_SEGMENT / "seed0"
+    assert (f"would train in one run directory; nothing was run:\n  {run}\n    budget.checkpoint_every=100"
+            in done.stderr)
+    assert not (tmp_path / "default").exists()
 
 
 def test_every_runtime_only_key_is_left_out_of_the_run_path():
