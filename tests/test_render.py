@@ -17,6 +17,7 @@ from rdr import render
 from rdr.algos import agent_class
 from rdr.build import env_spec, make_run_env
 from rdr.checkpoint import read_agent
+from rdr.digests import NotAsWritten
 from rdr.records import RunDirectory
 from rdr.runs import agent_file, load_agent, load_config
 
@@ -56,7 +57,7 @@ def test_load_config_rebuilds_the_typed_config(run_dir):
     assert cfg == expected and type(cfg.algo).__name__ == "DARCConfig"
 
 
-def test_load_agent_prefers_agent_pt_then_the_checkpoint(run_dir, tmp_path):
+def test_load_agent_takes_a_completed_runs_agent_pt_and_an_unfinished_runs_checkpoint(run_dir, tmp_path):
     cfg, agent = load_agent(run_dir)
     assert agent_file(run_dir).name == "agent.pt" and agent.n_actors == 2
     saved = torch.load(run_dir / "agent.pt", weights_only=True)
@@ -65,6 +66,10 @@ def test_load_agent_prefers_agent_pt_then_the_checkpoint(run_dir, tmp_path):
     copy = tmp_path / "unfinished"
     shutil.copytree(run_dir, copy)
     (copy / "agent.pt").unlink()
+    with pytest.raises(NotAsWritten, match="agent.pt is missing"):  # completed: never an older checkpoint instead
+        load_agent(copy)
+    record = json.loads((copy / "result.json").read_text())
+    (copy / "result.json").write_text(json.dumps({**record, "status": "running", "final_return": None}))
     _, resumed = load_agent(copy)
     checkpoint = read_agent(copy / "checkpoint.pt")
     assert resumed.updates == checkpoint["updates"] < agent.updates
