@@ -24,6 +24,9 @@ progress: true     # progress bar on stderr
 keep_checkpoint: false  # keep checkpoint.pt and replay/ after completion (agent.pt is always kept)
 trajectory_starts: 3    # each actor's trajectory from the start and this many perturbed starts, at the end
 trajectory_every: null  # steps: also record them at these evaluations (null = the final evaluation only)
+actor_eval_episodes: null  # each actor alone, at evaluations, on the rule's first episodes: null = all
+                           # budget.eval_episodes, 0 = off. Not part of the identity (docs/fidelity.md)
+actor_eval_every: null     # steps: score the actors only at evaluations that are multiples (null = every one)
 retry: null             # diverged: resume diverged runs from their last good checkpoint; restart: start
                         # unfinished runs again from step 0 (docs/reliability.md). Not part of the identity
 
@@ -38,7 +41,8 @@ hydra:
         # so sweeping it gives each value its own run directory.
         exclude_keys: [algo, env, beta, n_actors, seed, budget, sweep, run_root, device, jobs_per_gpu, threads,
                        progress, keep_checkpoint, trajectory_starts, trajectory_every, budget.checkpoint_every,
-                       budget.log_every, retry, experiment, launcher, logger]
+                       budget.log_every, retry, experiment, launcher, logger, actor_eval_episodes,
+                       actor_eval_every]
   help:  # --help; the groups and their descriptions come from the yaml files (rdr/confhelp.py)
     app_name: rdr-train
     template: |-

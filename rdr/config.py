@@ -108,6 +108,8 @@ class Config:
     keep_checkpoint: bool = False  # keep checkpoint.pt and the replay buffer after the run completes
     trajectory_starts: int = 3  # perturbed starts recorded besides the task's own start (rdr/trajectories.py)
     trajectory_every: int | None = None  # also record at every evaluation that is a multiple; null = final only
+    actor_eval_episodes: int | None = None  # each actor alone, per evaluation: null = budget.eval_episodes; 0 = off
+    actor_eval_every: int | None = None  # steps: score the actors at evaluations that are multiples; null = every one
     retry: str | None = None  # diverged: resume diverged runs; restart: unfinished runs from step 0 (reliability.md)
     logger: LoggerConfig = field(default_factory=LoggerConfig)  # tracking backends besides the CSV files
 
@@ -115,11 +117,21 @@ class Config:
 # Keys (dotted paths) that change how a run executes but not what it computes; two configs that differ only
 # here are the same experiment, so a rerun with another device, thread count or checkpoint cadence resumes
 # instead of being refused. Exact resume makes the checkpoint cadence invisible in the results; the log
-# cadence changes only which rows train.csv holds (docs/fidelity.md). conf/config.yaml's
+# cadence changes only which rows train.csv holds, the actor-evaluation keys only which diagnostic columns of
+# eval.csv are filled, on env instances of their own (docs/fidelity.md). conf/config.yaml's
 # override_dirname.exclude_keys lists them all, so none adds a run-path segment (a test checks).
 RUNTIME_KEYS = ("device", "threads", "progress", "run_root", "keep_checkpoint", "trajectory_starts",
                 "trajectory_every", "budget.checkpoint_every", "budget.log_every", "jobs_per_gpu", "retry",
-                "logger")
+                "logger", "actor_eval_episodes", "actor_eval_every")
+
+# Algorithm keys added after runs were recorded, per algorithm, each with the value that reproduces those runs
+# (its default): identity_of leaves such a key out while it has that value, so every earlier run keeps its
+# identity, and the analysis reads its absence as that value. Each algorithm's config class declares the same
+# default (a test checks).
+ALGO_KEYS_ADDED_LATER: dict[str, dict[str, Any]] = {
+    "teen": {"eval_rule": "mean_action", "log_n_offset": False},
+    "ccep": {"eval_rule": "context0", "partner_gradient": False},
+}
 
 
 def without_runtime_keys(tree: dict) -> dict:
@@ -134,6 +146,12 @@ def without_runtime_keys(tree: dict) -> dict:
         if isinstance(node, dict):
             node.pop(leaf, None)
     return tree
+
+
+def without_later_keys_at_old_values(algo: dict) -> dict:
+    """A resolved `algo` config without the ALGO_KEYS_ADDED_LATER that hold the value older runs used."""
+    old = ALGO_KEYS_ADDED_LATER.get(algo.get("name"), {})
+    return {key: value for key, value in algo.items() if key not in old or value != old[key]}
 
 
 def actor_count(n_actors: int | None, default_actors: int) -> int:

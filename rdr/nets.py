@@ -45,10 +45,17 @@ class EnsembleMLP(nn.Module):
         self.hidden = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.head = EnsembleLinear(n, sizes[-1], out_dim)
 
-    def forward(self, x: Tensor, members: slice | None = None) -> tuple[Tensor, Tensor]:
+    def activations(self, x: Tensor, members: slice | None = None) -> list[Tensor]:
+        """The post-ReLU output of every hidden layer, first to last (the last is phi)."""
+        out = []
         for layer in self.hidden:
             x = torch.relu(layer(x, members))
-        return self.head(x, members), x
+            out.append(x)
+        return out
+
+    def forward(self, x: Tensor, members: slice | None = None) -> tuple[Tensor, Tensor]:
+        phi = self.activations(x, members)[-1]
+        return self.head(phi, members), phi
 
 
 class ActorEnsemble(nn.Module):
@@ -67,6 +74,10 @@ class ActorEnsemble(nn.Module):
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         out, phi = self.net(obs)
         return self.max_action * torch.tanh(out), phi
+
+    def hidden(self, obs: Tensor) -> list[Tensor]:
+        """Every hidden layer's activations [N, B, H_l], the representation's layers."""
+        return self.net.activations(obs)
 
 
 class CriticEnsemble(nn.Module):
@@ -133,6 +144,9 @@ class GaussianActorEnsemble(nn.Module):
         """Deterministic (evaluation) action tanh(mean) * bound, and phi."""
         mean, _, phi = self._heads(obs)
         return self.max_action * torch.tanh(mean), phi
+
+    def hidden(self, obs: Tensor) -> list[Tensor]:
+        return self.net.activations(obs)
 
     def sample(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """A reparameterised action [N, B, A] and its log-probability [N, B].

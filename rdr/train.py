@@ -29,9 +29,10 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from rdr import checkpoint, devices, tracking
+from rdr.actor_eval import ActorScorer
 from rdr.algos import Agent, EnvSpec, agent_class
 from rdr.buffer import ReplayBuffer
-from rdr.config import Config, run_path, without_runtime_keys
+from rdr.config import Config, run_path, without_later_keys_at_old_values, without_runtime_keys
 from rdr.envs import make_env
 from rdr.envs.state import env_state, restore_env_state
 from rdr.records import RunDirectory, RunDirectoryConflict, provenance
@@ -156,10 +157,10 @@ class Trainer:
             kwargs.setdefault("task_seed", cfg.seed)  # the evaluation env must get the training env's task
         self.env_kwargs = kwargs
         self.env = make_env(env_cfg.id, cfg.seed, env_cfg.max_episode_steps, env_cfg.task_mode, **kwargs)
-        self.eval_env = make_env(env_cfg.id, cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
-                                 **kwargs)
+        self.eval_env = self.make_eval_env()
         spec = env_spec(self.env)
         self.agent = agent_class(cfg.algo.name)(spec, cfg.algo, n_actors, cfg.beta, device, cfg.seed)
+        self.actor_scorer = self.make_actor_scorer(n_actors)
         self.identity = identity_of(cfg, n_actors, device.type)
         if cfg.compile:
             self.agent.compile()
@@ -170,6 +171,21 @@ class Trainer:
         self.diversity_states: torch.Tensor | None = None
         self.obs, _ = self.env.reset(seed=cfg.seed)
         self.last_eval = math.nan
+
+    def make_eval_env(self) -> gym.Env:
+        """An env as the evaluation's: the task and settings of the run, seeded seed + 100."""
+        env_cfg = self.cfg.env
+        return make_env(env_cfg.id, self.cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
+                        **self.env_kwargs)
+
+    def make_actor_scorer(self, n_actors: int) -> ActorScorer | None:
+        """Each actor scored alone at evaluations (rdr/actor_eval.py); None for one actor, or when turned off."""
+        cfg, b = self.cfg, self.budget
+        episodes = b.eval_episodes if cfg.actor_eval_episodes is None else cfg.actor_eval_episodes
+        if n_actors < 2 or episodes == 0:
+            return None
+        return ActorScorer(self.make_eval_env, n_actors, episodes, cfg.actor_eval_every, cfg.seed + 100,
+                           final_after=b.total_steps - b.final_window)
 
     # ----- checkpointing ----------------------------------------------------------------------------
     def state(self) -> dict:
@@ -278,6 +294,8 @@ class Trainer:
         row.update({f"return_{i}": r for i, r in enumerate(returns)})
         row.update(wall_time_s=elapsed, env_steps_per_s=steps_per_second)
         row.update(self.diversity())
+        if self.actor_scorer is not None:
+            row.update(self.actor_scorer.columns(self.agent, step, self.diversity_states.to(self.agent.device)))
         self.emit("eval", row)
 
     def emit(self, kind: str, row: dict[str, float]) -> None:
@@ -294,13 +312,7 @@ class Trainer:
         final = step + self.budget.eval_every > self.budget.total_steps  # the last evaluation of the run
         if not supported(self.cfg.env.id) or (not final and not (every and step % every == 0)):
             return
-        env_cfg = self.cfg.env
-
-        def make_eval_env() -> gym.Env:
-            return make_env(env_cfg.id, self.cfg.seed + 100, env_cfg.max_episode_steps, env_cfg.task_mode,
-                            **self.env_kwargs)
-
-        data = record_trajectories(self.agent, make_eval_env, self.cfg.trajectory_starts, self.cfg.seed + 100,
+        data = record_trajectories(self.agent, self.make_eval_env, self.cfg.trajectory_starts, self.cfg.seed + 100,
                                    step=step)
         save_trajectories(trajectory_file(self.run_dir.path, step), data)
 
@@ -333,6 +345,7 @@ def identity_of(cfg: Config, n_actors: int, device_type: str = "cpu") -> dict:
     resolved = without_runtime_keys(OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True))
     if not resolved.get("compile"):  # added later: runs recorded before it existed keep their identity
         resolved.pop("compile", None)
+    resolved["algo"] = without_later_keys_at_old_values(resolved["algo"])
     resolved["n_actors"] = n_actors
     if device_type != "cpu":  # absent means cpu: every run recorded before this key existed ran on the CPU
         resolved["device_type"] = device_type

@@ -143,6 +143,11 @@ def validate(cfg: Config) -> tuple[int, torch.device]:
     _require(cfg.trajectory_starts >= 0, f"trajectory_starts={cfg.trajectory_starts}: must be >= 0")
     _require(cfg.trajectory_every is None or cfg.trajectory_every >= 1,
              f"trajectory_every={cfg.trajectory_every}: must be >= 1 or null")
+    _require(cfg.actor_eval_episodes is None or 0 <= cfg.actor_eval_episodes <= cfg.budget.eval_episodes,
+             f"actor_eval_episodes={cfg.actor_eval_episodes}: must lie in [0, budget.eval_episodes="
+             f"{cfg.budget.eval_episodes}] (the actors replay the rule's first episodes; 0 = off) or be null (all)")
+    _require(cfg.actor_eval_every is None or cfg.actor_eval_every >= 1,
+             f"actor_eval_every={cfg.actor_eval_every}: must be >= 1 or null (every evaluation)")
     _require(cfg.retry is None or cfg.retry in RETRY, f"retry={cfg.retry!r}: use null, "
              + ", ".join(f"{name} ({what})" for name, what in RETRY.items()))
     check_budget(cfg.budget)

@@ -27,7 +27,7 @@ from torch import Tensor, nn
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.config import AlgoConfig
 from rdr.nets import ActorEnsemble, CriticEnsemble, adam, off_diagonal, soft_update
-from rdr.regularizer import distinguishability, diversity_metrics
+from rdr.regularizer import distinguishability, diversity_metrics, unit_metrics
 
 
 @dataclass(frozen=True)
@@ -96,9 +96,19 @@ class Agent(ABC):
     def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Every actor's deterministic action [N, B, A] and representation phi [N, B, D]."""
 
+    @abstractmethod
+    def actor_layers(self, obs: Tensor) -> list[Tensor]:
+        """Every actor's hidden activations, one [N, B, H_l] per layer, first to last (the last is phi)."""
+
+    @abstractmethod
+    def actor_values(self, obs: Tensor) -> Tensor:
+        """[N, B]: actor i's deterministic action at each state, valued by the critic that judges actor i (what
+        its own policy loss maximises, unless the method says otherwise). How the analysis picks "the best
+        actor by its critic" without looking at any test return."""
+
     def diversity(self, obs: Tensor) -> dict[str, float]:
         with torch.no_grad():
-            return diversity_metrics(*self.actor_outputs(obs))
+            return {**diversity_metrics(*self.actor_outputs(obs)), **unit_metrics(self.actor_layers(obs))}
 
     @abstractmethod
     def state_dict(self) -> dict: ...
@@ -165,6 +175,14 @@ class ActorCritic(Agent):
     def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         return self.actors(obs)
 
+    def actor_layers(self, obs: Tensor) -> list[Tensor]:
+        return self.actors.hidden(obs)
+
+    def actor_values(self, obs: Tensor) -> Tensor:
+        """Q(s, mu_i(s)) under the critic of actor i's policy loss: its own (paired), critic 0 (TD3)."""
+        actions, _ = self.actors(obs)
+        return self.critics(obs.expand(self.n_actors, -1, -1), actions, self.actor_critic)
+
     # ----- the critic target ----------------------------------------------------------------------------
     def smoothing_noise(self, like: Tensor) -> Tensor:
         sigma = self.cfg.policy_noise * self.max_action
@@ -214,7 +232,7 @@ class ActorCritic(Agent):
     def rdr_loss(self, batch: Batch, phi: Tensor) -> Tensor:
         """L_i for every actor [N], on the states of actor i's minibatch."""
         if self.n_batches == 1:
-            return distinguishability(phi)
+            return distinguishability(phi, partner_gradient=self.partner_gradient)
         with torch.no_grad():  # actor k on minibatch i, k != i only: the diagonal is phi itself
             others = sum(off_diagonal(self.n_actors, lambda obs: self.actors(obs)[1], batch.obs))
         return distinguishability(phi, others)
@@ -228,6 +246,11 @@ class ActorCritic(Agent):
         with torch.no_grad():
             y = self.critic_targets(batch)
         return self.critic_loss(batch, y)
+
+    @property
+    def partner_gradient(self) -> bool:
+        """Whether the partners' phi_k in L_i carry gradient; only CCEP offers it (`algo.partner_gradient`)."""
+        return False
 
     @property
     def rdr_weight(self) -> float:

@@ -26,10 +26,22 @@ from rdr.buffer import Batch
 from rdr.config import AlgoConfig
 from rdr.nets import ActorEnsemble, CriticEnsemble
 
+EVAL_RULES = ("context0", "argmax_q")
+
 
 @dataclass
 class CCEPConfig(AlgoConfig):
     default_actors: int = 5  # the RDR paper's CCEP has 5 actors: contexts 0..4, one style each
+    # context0: the reference's evaluation (the pessimistic style); argmax_q: at each state the context whose
+    # action has the highest min(Q1, Q2), the double-actor methods' rule under CCEP's own twin critic.
+    eval_rule: str = "context0"
+    # false: the partners' phi_k are stop-gradded (every method's RDR term); true: the literal gradient of
+    # sum_k L_k, which on CCEP's one shared network is exactly twice as strong (docs/fidelity.md).
+    partner_gradient: bool = False
+
+    def __post_init__(self) -> None:  # runs when the composed config becomes this object, before any run
+        if self.eval_rule not in EVAL_RULES:
+            raise ValueError(f"algo.eval_rule={self.eval_rule!r}: CCEP evaluates with one of {EVAL_RULES}")
 
 
 # Exploration styles, the value context k maximises from the twin estimates (q1, q2): context k takes
@@ -60,13 +72,22 @@ class ContextActor(nn.Module):
         actions, phi = self.net(torch.cat([obs, F.one_hot(context, self.n).to(obs.dtype)], dim=-1))
         return actions[0], phi[0]
 
-    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """obs [B, O] (the same states under every context) or [N, B, O] (row k under context k)."""
+    def contextual(self, obs: Tensor) -> Tensor:
+        """The network's input [N * B, O + N] for obs [B, O] (the same states under every context) or [N, B, O]
+        (row k under context k)."""
         obs = obs.expand(self.n, -1, -1) if obs.dim() == 2 else obs
         b = obs.shape[1]
         context = torch.arange(self.n, device=obs.device).repeat_interleave(b)
-        actions, phi = self.with_context(obs.reshape(self.n * b, -1), context)
-        return actions.reshape(self.n, b, -1), phi.reshape(self.n, b, -1)
+        return torch.cat([obs.reshape(self.n * b, -1), F.one_hot(context, self.n).to(obs.dtype)], dim=-1)
+
+    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """obs [B, O] (the same states under every context) or [N, B, O] (row k under context k)."""
+        actions, phi = self.net(self.contextual(obs))
+        return actions[0].reshape(self.n, -1, actions.shape[-1]), phi[0].reshape(self.n, -1, phi.shape[-1])
+
+    def hidden(self, obs: Tensor) -> list[Tensor]:
+        """Every hidden layer under each context: [N, B, H_l] per layer."""
+        return [h[0].reshape(self.n, -1, h.shape[-1]) for h in self.net.hidden(self.contextual(obs))]
 
 
 class CCEP(ActorCritic):
@@ -98,6 +119,23 @@ class CCEP(ActorCritic):
     def select(self, obs: Tensor, actions: Tensor) -> Tensor:
         return actions[self.context]
 
+    def eval_act(self, obs: np.ndarray) -> np.ndarray:
+        if self.cfg.eval_rule == "context0":
+            return self.act(obs, explore=False)
+        with torch.no_grad():
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+            actions, _ = self.actors(obs_t)
+            best = self.actor_values(obs_t)[:, 0].argmax()  # the first maximum: ties go to context 0
+        return actions[best, 0].cpu().numpy()
+
+    def actor_values(self, obs: Tensor) -> Tensor:
+        """min(Q1, Q2)(s, a_k): one yardstick for every context (each style's own value would favour the
+        optimistic ones); the pessimistic value the reference evaluates with and bootstraps from."""
+        actions, _ = self.actors(obs)
+        n, b, a = actions.shape
+        flat_obs = obs.expand(n, -1, -1).reshape(n * b, -1)
+        return self.q_values(self.critics, flat_obs, actions.reshape(n * b, a)).min(dim=0).values.reshape(n, b)
+
     # ----- critic -------------------------------------------------------------------------------------------
     def next_contexts(self, batch_size: int) -> Tensor:
         """The contexts c' of the next states. The reference stores the c' it drew at acting time; that
@@ -123,6 +161,10 @@ class CCEP(ActorCritic):
         contexts = torch.arange(n, device=q.device)
         own = style_values(q[0], q[1])[contexts % len(STYLES), contexts]  # [N, B]
         return -own.mean(dim=-1) / n
+
+    @property
+    def partner_gradient(self) -> bool:
+        return self.cfg.partner_gradient
 
     @property
     def rdr_weight(self) -> float:

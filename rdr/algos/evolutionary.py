@@ -236,6 +236,16 @@ class CEMRL(Agent):
     def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         return self.population(obs)
 
+    def actor_layers(self, obs: Tensor) -> list[Tensor]:
+        return self.population.hidden(obs)
+
+    def actor_values(self, obs: Tensor) -> Tensor:
+        """Q1(s, pi_i(s)) of the shared critic, the value every gradient actor's loss maximises (TD3's)."""
+        actions, _ = self.population(obs)
+        n, b, a = actions.shape
+        q = self.learner.critics(obs.expand(n, -1, -1).reshape(n * b, -1), actions.reshape(n * b, a), slice(0, 1))
+        return q.reshape(n, b)
+
     # ----- state ---------------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         return {"population": self.population.state_dict(), "learner": self.learner.state_dict(),

@@ -97,6 +97,12 @@ class SERDA(Agent):
     def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         return self.base.actor_outputs(obs)
 
+    def actor_layers(self, obs: Tensor) -> list[Tensor]:
+        return self.base.actor_layers(obs)
+
+    def actor_values(self, obs: Tensor) -> Tensor:
+        return self.base.actor_values(obs)
+
     def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:
         self.sampler.observe(buffer, self.behaviour)
         return self.base.update(SelectiveReplay(buffer, self.sampler))

@@ -12,7 +12,9 @@ TEEN has no public code and only its abstract is available; this is the spec's r
   ensemble (alpha = 0, no discriminator). The bonus is the mutual-information reward log D(k|s,a) - log p(k)
   without its constant log p(k) = -log N: a constant per step changes nothing but the value of living
   longer, and a positive one pays a member to stay out of a terminal goal (docs/fidelity.md, "TEEN");
-- evaluation: the mean action over the members (the ED2/SUNRISE convention; TEEN's own is unverified).
+  `log_n_offset=true` restores the constant (the spec's literal bonus), for the sensitivity of that choice;
+- evaluation (`eval_rule`): the mean action over the members (the ED2/SUNRISE convention, the default), or
+  argmax_k Q_k1(s, pi_k(s)) per state; TEEN's own is unverified.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from rdr.config import AlgoConfig
 from rdr.nets import CriticEnsemble, EnsembleMLP, adam
 
 VARIANTS = ("full", "no_disc")
+EVAL_RULES = ("mean_action", "argmax_q")
 LOG_D_FLOOR = math.log(1e-3)  # log D is clipped here, so one confident "not k" cannot dominate the reward
 
 
@@ -41,6 +44,18 @@ class TEENConfig(AlgoConfig):
     teen_variant: str = "full"  # full: with the discriminator bonus; no_disc: the plain ensemble
     alpha: float = 0.05  # bonus weight; the spec's value for the navigation tasks (0.2 for locomotion)
     disc_lr: float = 1e-3
+    # true: the bonus is the mutual-information reward alpha (log D + log N), positive where D recognises the
+    # member; false: alpha log D <= 0 (docs/fidelity.md, "TEEN's bonus and termination")
+    log_n_offset: bool = False
+    # mean_action: the members' mean action (ED2/SUNRISE; the spec's); argmax_q: at each state the member whose
+    # action its own critic values most, argmax_k Q_k1(s, pi_k(s)) (the spec's secondary metric)
+    eval_rule: str = "mean_action"
+
+    def __post_init__(self) -> None:  # runs when the composed config becomes this object, before any run
+        if self.teen_variant not in VARIANTS:
+            raise ValueError(f"algo.teen_variant={self.teen_variant!r}: choose one of {VARIANTS}")
+        if self.eval_rule not in EVAL_RULES:
+            raise ValueError(f"algo.eval_rule={self.eval_rule!r}: TEEN evaluates with one of {EVAL_RULES}")
 
 
 class TEEN(ActorCritic):
@@ -53,8 +68,6 @@ class TEEN(ActorCritic):
 
     def __init__(self, spec: EnvSpec, cfg: TEENConfig, n_actors: int, beta: float, device: torch.device,
                  seed: int) -> None:
-        if cfg.teen_variant not in VARIANTS:
-            raise ValueError(f"algo.teen_variant={cfg.teen_variant!r}: choose one of {VARIANTS}")
         super().__init__(spec, cfg, n_actors, beta, device, seed)
         n = n_actors
         # A twin critic per member: critic h * N + k is head h of member k, trained on minibatch k. The
@@ -87,8 +100,12 @@ class TEEN(ActorCritic):
 
     def eval_act(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            actions, _ = self.actors(torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0))
-        return actions.mean(dim=0)[0].cpu().numpy()
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+            actions, _ = self.actors(obs_t)
+            if self.cfg.eval_rule == "mean_action":
+                return actions.mean(dim=0)[0].cpu().numpy()
+            best = self.actor_values(obs_t)[:, 0].argmax()  # the first maximum: ties go to member 1
+        return actions[best, 0].cpu().numpy()
 
     # ----- critics ------------------------------------------------------------------------------------------
     def next_values(self, batch: Batch) -> Tensor:
@@ -114,7 +131,8 @@ class TEEN(ActorCritic):
         logits, _ = self.discriminator(torch.cat([obs, act], dim=-1).reshape(n * b, -1))
         log_d = F.log_softmax(logits[0].reshape(n, b, n), dim=-1)
         own = torch.arange(n, device=obs.device)
-        return log_d[own, :, own].clamp_min(LOG_D_FLOOR)
+        bonus = log_d[own, :, own].clamp_min(LOG_D_FLOOR)
+        return bonus + math.log(n) if self.cfg.log_n_offset else bonus
 
     # ----- the update ----------------------------------------------------------------------------------
     def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:

@@ -20,7 +20,8 @@ KINDS = ("log", "float", "int", "cat")
 # averages over (env, seed), set the budget every trial is compared on (budget), or are left out of the run
 # directory (conf/config.yaml's exclude_keys), so two values would share one directory.
 RESERVED = ("sweep", "run_root", "env", "seed", "budget", "device", "threads", "progress", "keep_checkpoint",
-            "trajectory_starts", "trajectory_every", "experiment", "launcher")
+            "trajectory_starts", "trajectory_every", "actor_eval_episodes", "actor_eval_every", "experiment",
+            "launcher")
 
 
 class SpecError(ValueError):
