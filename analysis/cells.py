@@ -15,7 +15,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from rdr.config import RUNTIME_KEYS
+from rdr.config import ALGO_KEYS_ADDED_LATER, RUNTIME_KEYS
 
 NOT_CELL_KEYS = ("seed", "sweep")
 """seed: the replicate a cell averages over; sweep: names the directory, not what the run computes."""
@@ -28,7 +28,14 @@ wherever present, as training itself does when it compares a stored identity."""
 ABSENT_MEANS: dict[str, Any] = {"compile": False, "device_type": "cpu"}
 """What a key's absence means, for keys that rdr/train.py identity_of leaves out at their default
 (compile=False; device_type="cpu", which every run recorded before the key existed ran on). Add a line
-when training adds such a key."""
+when training adds such a key. Per-algorithm keys added later (rdr/config.py ALGO_KEYS_ADDED_LATER, e.g.
+TEEN's algo.eval_rule) are read from training's own table (``absent_means``)."""
+
+
+def absent_means(identity: Mapping[str, Any]) -> dict[str, Any]:
+    """What each absent key means in this (flattened) identity: ABSENT_MEANS and its algorithm's later keys."""
+    later = ALGO_KEYS_ADDED_LATER.get(identity.get("algo.name"), {})
+    return {**ABSENT_MEANS, **{f"algo.{key}": value for key, value in later.items()}}
 
 ALIASES = {"algo": "algo.name", "env": "env.name"}
 """Short names accepted by --by (result.json's own top-level names)."""
@@ -74,9 +81,9 @@ def _hashable(value: Any) -> Any:
 
 
 def cell_identity(identity: Mapping[str, Any]) -> dict[str, Any]:
-    """The flattened identity that decides the cell: NOT_CELL_KEYS and RETIRED_KEYS removed, ABSENT_MEANS filled."""
+    """The flattened identity that decides the cell: NOT_CELL_KEYS and RETIRED_KEYS removed, absent keys filled."""
     cell = {k: v for k, v in identity.items() if k not in NOT_CELL_KEYS and k not in RETIRED_KEYS}
-    return {**ABSENT_MEANS, **cell}
+    return {**absent_means(identity), **cell}
 
 
 def cell_of(run: HasIdentity) -> tuple[tuple[str, Any], ...]:
@@ -92,7 +99,7 @@ def value_of(run: HasIdentity, key: str) -> Any:
         return run.status
     if key in run.identity:
         return run.identity[key]
-    return ABSENT_MEANS.get(key, ABSENT)
+    return absent_means(run.identity).get(key, ABSENT)
 
 
 _FIRST = ("algo.name", "env.name", "beta", "n_actors")
@@ -111,7 +118,7 @@ def varying_keys(runs: Sequence[HasIdentity]) -> list[str]:
 
 
 def known_keys(runs: Sequence[HasIdentity]) -> list[str]:
-    return _ordered({k for r in runs for k in r.identity}) + list(EXTRA_KEYS)
+    return _ordered({k for r in runs for k in (*r.identity, *absent_means(r.identity))}) + list(EXTRA_KEYS)
 
 
 def check_keys(runs: Sequence[HasIdentity], keys: Sequence[str], option: str = "--by") -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 from matplotlib.figure import Figure
 
-from analysis import aggregate, aggregate_figures, curves, figures, scores, summary, tables, trajectories
+from analysis import aggregate, aggregate_figures, curves, figures, rescoring, scores, summary, tables, trajectories
 from analysis.cells import MixedCellError, UnknownKeyError
 from analysis.grids import ACTOR_COUNT_FIGURE, CURVE_FIGURES, RDR_BETA, TABLES, GridMismatchError
 from analysis.runs import NoRunsError, RunSet, load_runs
@@ -45,6 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=tables.FORMATS, default="markdown")
     p.add_argument("--out", type=Path, help="write here instead of stdout")
     p.add_argument("--compare-paper", action="store_true", help="add the published value and the gap in its std")
+    policy_option(p)
 
     figure_choices = [str(n) for n in (*CURVE_FIGURES, ACTOR_COUNT_FIGURE.number)] + ["diversity", *AGGREGATE_FIGURES]
     p = command(
@@ -61,6 +62,7 @@ def _parser() -> argparse.ArgumentParser:
                    "that differs from it only in KEY, set to VALUE")
     p.add_argument("--normalise", choices=scores.NORMALISATIONS, default="minmax",
                    help="per-task min-max, or (R - min) / (optimal - min) where the task has an optimal return")
+    policy_option(p)
     bootstrap_options(p)
 
     p = command(
@@ -68,12 +70,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--format", choices=("markdown", "csv"), default="markdown")
     p.add_argument("--out", type=Path, help="write here instead of stdout")
+    policy_option(p)
     bootstrap_options(p)
 
     by_help = "comma-separated keys: dotted identity keys (algo.nu, budget.total_steps), algo, env, seed, status"
     p = command("summary", "final return of any sweep, grouped")
     p.add_argument("--by", default=",".join(summary.CELL_KEYS), help=by_help)
     p.add_argument("--format", choices=("markdown", "csv"), default="markdown")
+    policy_option(p)
 
     p = command("status", "completed, running, interrupted, failed and diverged runs per cell")
     p.add_argument("--by", default=",".join(summary.CELL_KEYS), help=by_help)
@@ -83,6 +87,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--column", default="return_mean", help="the eval.csv column (phi_cosine, action_distance, ...)")
     p.add_argument("--panel", default="env", help="one panel per value of this key")
     p.add_argument("--out", type=Path, required=True, help="output directory")
+    policy_option(p)
     bootstrap_options(p)
 
     text = "every actor's stored trajectories, one panel per run, baseline and RDR side by side (PNG + PDF)"
@@ -94,6 +99,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output directory of the figures")
     p.add_argument("--top", type=int, default=5, help="best trials listed")
     return parser
+
+
+def policy_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", choices=rescoring.POLICIES, default="rule",
+                   help="which policy a run's returns are: "
+                   + "; ".join(f"{k}: {v}" for k, v in rescoring.POLICIES.items())
+                   + " (re-scored from the per-actor returns eval.csv records; docs/analysis.md)")
 
 
 def bootstrap_options(p: argparse.ArgumentParser) -> None:
@@ -115,6 +127,9 @@ def _check_out(out: Path) -> None:
 
 def _load(args: argparse.Namespace) -> RunSet:
     runset = load_runs(args.runs, stale_after_s=60 * args.stale_minutes)
+    if hasattr(args, "policy"):
+        runset = rescoring.rescore(runset, args.policy)
+        print(rescoring.policy_label(args.policy), file=sys.stderr)
     for line in runset.skipped:
         print(f"skipped (unreadable): {line}", file=sys.stderr)
     for line in runset.warnings:
@@ -137,16 +152,19 @@ def _emit(text: str, out: Path | None) -> None:
 
 
 def _table(args: argparse.Namespace, runset: RunSet) -> None:
-    table = tables.build_table(TABLES[args.number], runset, compare_paper=args.compare_paper)
+    table = tables.build_table(TABLES[args.number], runset, compare_paper=args.compare_paper,
+                               policy=args.policy)
     if args.format == "csv":
         for note in table.notes:
             print(f"note: {note}", file=sys.stderr)
     _emit(tables.render(table, args.format), args.out)
 
 
-def _save(made: dict[str, Figure], out: Path, numbers: dict[str, pd.DataFrame]) -> None:
+def _save(made: dict[str, Figure], out: Path, numbers: dict[str, pd.DataFrame], policy: str = "rule") -> None:
     _check_out(out)
     for stem, fig in made.items():
+        if policy != "rule":
+            figures.add_subtitle(fig, rescoring.policy_label(policy))
         for path in figures.save_figure(fig, out, stem):
             print(f"wrote {path}", file=sys.stderr)
     for stem, frame in numbers.items():
@@ -159,14 +177,21 @@ def _figure(args: argparse.Namespace, runset: RunSet) -> None:
         _aggregate_figure(args, runset)
         return
     if args.number == "diversity":
-        made = {
-            f"diversity_{m}": figures.diversity_curves(runset.runs, m, args.beta) for m in figures.DIVERSITY_METRICS
-        }
+        made = {}
+        for metric in figures.DIVERSITY_METRICS:
+            try:
+                made[f"diversity_{metric}"] = figures.diversity_curves(runset.runs, metric, args.beta)
+            except GridMismatchError as err:  # e.g. unit_overlap in runs written before it was logged
+                print(f"note: no diversity_{metric} figure: {err}", file=sys.stderr)
+        if "diversity_unit_overlap" in made:
+            made["diversity_mechanism"] = figures.mechanism_curves(runset.runs, args.beta)
+        if not made:
+            raise UsageError("no multi-actor run (at the paper's actor count) has logged any diversity metric")
     elif int(args.number) == ACTOR_COUNT_FIGURE.number:
         made = {"fig5": figures.actor_count(runset.runs, ACTOR_COUNT_FIGURE)}
     else:
         made = {f"fig{args.number}": figures.learning_curves(runset.runs, CURVE_FIGURES[int(args.number)])}
-    _save(made, args.out, {})
+    _save(made, args.out, {}, args.policy)
 
 
 def _score_set(args: argparse.Namespace, runset: RunSet) -> tuple[scores.ScoreSet, str]:
@@ -201,7 +226,7 @@ def _aggregate_figure(args: argparse.Namespace, runset: RunSet) -> None:
         frame = aggregate_figures.improvement_frame(results)
         fig = aggregate_figures.improvement_figure(results, f"Probability of improvement, {what}: {interval}")
     print(f"score: {scoreset.normalisation}", file=sys.stderr)
-    _save({stem: fig}, args.out, {stem: frame})
+    _save({stem: fig}, args.out, {stem: frame}, args.policy)
 
 
 def _curves(args: argparse.Namespace, runset: RunSet) -> None:
@@ -213,7 +238,7 @@ def _curves(args: argparse.Namespace, runset: RunSet) -> None:
             print(f"note: {note}", file=sys.stderr)
     stem = f"curves_{args.column}"
     fig = curves.curves_figure(made, args.column, args.reps)
-    _save({stem: fig}, args.out, {stem: curves.curves_frame(made)})
+    _save({stem: fig}, args.out, {stem: curves.curves_frame(made)}, args.policy)
 
 
 def _aggregate(args: argparse.Namespace, runset: RunSet) -> None:
@@ -225,7 +250,8 @@ def _aggregate(args: argparse.Namespace, runset: RunSet) -> None:
     if args.format == "csv":
         text = frame.to_csv(index=False)
     else:
-        text = aggregate.to_markdown(results, aggregate.caption(spec, args.reps, args.seed))
+        caption = f"{aggregate.caption(spec, args.reps, args.seed)} {rescoring.policy_sentence(args.policy)}"
+        text = aggregate.to_markdown(results, caption)
     _emit(text, args.out)
 
 

@@ -31,7 +31,11 @@ from analysis.stats import DDOF, summarize
 DIVERSITY_METRICS = {
     "phi_cosine": "mean pairwise cosine of actor representations",
     "action_distance": "mean pairwise L2 distance of actions",
+    "dead_frac": "fraction of dead representation units (zero on every state), mean over actors",
+    "unit_overlap": "of the representation units some actor uses, the share more than one uses",
 }
+MECHANISM_LABELS = {"phi_cosine": "phi cosine", "dead_frac": "dead units (phi)"}
+"""The mechanism figure's columns besides the unit overlap of each hidden layer (``unit_overlap_l{l}``)."""
 _COLORS = {False: "C0", True: "C3"}  # baseline, with RDR
 SAVE_DPI = 150
 
@@ -92,16 +96,44 @@ def learning_curves(runs: Sequence[Run], spec: CurveFigureSpec) -> Figure:
     return fig
 
 
-def diversity_curves(runs: Sequence[Run], metric: str, beta: float) -> Figure:
-    """Beyond the paper: a logged diversity metric over training for every multi-actor (algo, task) found."""
+def _multi_actor(runs: Sequence[Run], metric: str, what: str) -> list[Run]:
+    """The multi-actor runs at the paper's actor count, checked to be one configuration per cell; raises
+    GridMismatchError when none of them has logged ``metric``."""
     multi = [r for r in runs if r.n_actors > 1 and r.n_actors == PAPER_N_ACTORS.get(r.algo)]
     if not multi or eval_frame(multi, metric).empty:
         raise GridMismatchError(f"no multi-actor run (at the paper's actor count) has logged {metric}")
-    check_paper_cells("the diversity figure", multi, {r.key for r in multi})
+    check_paper_cells(what, multi, {r.key for r in multi})
+    return multi
+
+
+def diversity_curves(runs: Sequence[Run], metric: str, beta: float) -> Figure:
+    """Beyond the paper: a logged diversity metric over training for every multi-actor (algo, task) found."""
+    multi = _multi_actor(runs, metric, "the diversity figure")
     algos = sorted({r.algo for r in multi})
     envs = sorted({r.env for r in multi})
     fig = curve_grid(multi, algos, envs, beta, metric, metric)
     fig.suptitle(f"Actor diversity: {DIVERSITY_METRICS.get(metric, metric)}, mean ± std over seeds")
+    return fig
+
+
+def mechanism_curves(runs: Sequence[Run], beta: float) -> Figure:
+    """What RDR does to the networks: one row per multi-actor (algo, task), one column per metric (phi cosine,
+    dead phi units, the unit overlap of each hidden layer), X against Ours+X over training."""
+    multi = _multi_actor(runs, "unit_overlap", "the mechanism figure")
+    done = [r for r in multi if r.status == "completed"]
+    layers = sorted({c for r in done for c in r.evals.columns if c.startswith("unit_overlap_l")},
+                    key=lambda c: int(c.removeprefix("unit_overlap_l")))
+    labels = {**MECHANISM_LABELS, **{c: f"unit overlap, layer {c.removeprefix('unit_overlap_l')}" for c in layers}}
+    frames = {metric: eval_frame(done, metric) for metric in labels}
+    cells = sorted({(r.algo, r.env) for r in multi})
+    fig = new_figure(3.0 * len(labels), 2.6 * len(cells))
+    axes = fig.subplots(len(cells), len(labels), squeeze=False)
+    for row, (algo, env) in zip(axes, cells, strict=True):
+        for ax, (metric, label) in zip(row, labels.items(), strict=True):
+            _curve_panel(ax, frames[metric], algo, env, (0.0, beta))
+            ax.set_title(f"{algo_label(algo)} · {env_label(env)}: {label}", fontsize=9)
+    fig.suptitle("What RDR does to the actors' units: phi cosine, dead units, unit overlap per hidden layer "
+                 "(docs/behaviour.md), mean ± std over seeds")
     return fig
 
 
@@ -130,6 +162,15 @@ def actor_count(runs: Sequence[Run], spec: ActorCountSpec) -> Figure:
         _legend_or_empty(ax)
     fig.suptitle(f"Fig. {spec.number} (reproduction): final return against the number of actors")
     return fig
+
+
+def add_subtitle(fig: Figure, text: str) -> None:
+    """A line under the figure's title (the title itself if it has none)."""
+    title = fig._suptitle
+    if title is None:
+        fig.suptitle(text, fontsize=9)
+    else:
+        title.set_text(f"{title.get_text()}\n{text}")
 
 
 def save_figure(fig: Figure, out_dir: Path, stem: str) -> list[Path]:

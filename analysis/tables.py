@@ -10,6 +10,7 @@ import pandas as pd
 
 from analysis.grids import N_SEEDS, CellKey, Row, TableSpec, check_overlap, describe_cells, env_label
 from analysis.paper import published
+from analysis.rescoring import policy_sentence
 from analysis.runs import Run, RunSet, check_paper_cells, runs_by_key
 from analysis.stats import Summary, summarize, welch_pvalue
 
@@ -56,8 +57,9 @@ class Table:
         return self.cells[(row.label, env)]
 
 
-def build_table(spec: TableSpec, runset: RunSet, compare_paper: bool = False) -> Table:
-    """Aggregate the completed runs of each cell; raise GridMismatchError if none is in the grid."""
+def build_table(spec: TableSpec, runset: RunSet, compare_paper: bool = False, policy: str = "rule") -> Table:
+    """Aggregate the completed runs of each cell; raise GridMismatchError if none is in the grid. ``policy``
+    names the policy the runs' returns are (analysis/rescoring.py: the caller re-scores the runs)."""
     by_key = runs_by_key(runset.runs)
     expected = spec.cells()
     check_overlap(f"table {spec.number}", expected, set(by_key))
@@ -75,7 +77,7 @@ def build_table(spec: TableSpec, runset: RunSet, compare_paper: bool = False) ->
     return Table(
         spec,
         cells,
-        _caption(spec, in_grid, compare_paper),
+        f"{_caption(spec, in_grid, compare_paper)} {policy_sentence(policy)}",
         _notes(cells, in_grid, outside, runset),
         compare_paper,
     )

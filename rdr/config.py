@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from omegaconf import MISSING
 
@@ -32,6 +32,8 @@ class AlgoConfig:
     expl_noise: float = 0.1  # std of the exploration noise, in units of the action bound
     policy_noise: float = 0.2  # target policy smoothing noise std, in units of the action bound
     noise_clip: float = 0.5  # clip of the smoothing noise, in units of the action bound
+    # Keys of an algorithm whose value must be one of a few names: rdr.validation refuses any other before a run
+    choices: ClassVar[dict[str, tuple[str, ...]]] = {}
 
 
 @dataclass

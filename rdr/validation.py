@@ -112,6 +112,9 @@ def check_algo(cfg: Config, n_actors: int) -> None:
              f"algo.hidden={list(a.hidden)}: needs at least one positive layer width")
     for key in ("expl_noise", "policy_noise", "noise_clip"):
         _require(getattr(a, key) >= 0, f"algo.{key}={getattr(a, key)}: must be >= 0")
+    for key, allowed in a.choices.items():
+        _require(getattr(a, key) in allowed,
+                 f"algo.{key}={getattr(a, key)!r}: algo={a.name} takes one of {', '.join(allowed)}")
     compilable = sorted(name for name, agent in REGISTRY.items() if agent.compilable)
     _require(not cfg.compile or cls.compilable,
              f"compile=true: algo={a.name} does not support it; it is available for {', '.join(compilable)}")

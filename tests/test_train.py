@@ -135,6 +135,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tiny, tmp_path, mon
     assert record["status"] == "failed" and "KeyboardInterrupt" in record["error"]
     monkeypatch.setattr(train.Trainer, "log_eval", original)
     train.run(cfg, tmp_path / "cut")
+    assert {"actor1_return_mean", "actor1_q", "unit_overlap_l2"} <= set(read_eval(tmp_path / "cut").columns)
     pd.testing.assert_frame_equal(read_eval(tmp_path / "whole"), read_eval(tmp_path / "cut"))
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "whole" / "train.csv"),
                                   pd.read_csv(tmp_path / "cut" / "train.csv"))
@@ -227,6 +228,10 @@ def test_termination_masks_the_bootstrap_and_truncation_does_not(tiny, horizon, 
     (["seed=-1"], r"seed=-1: a seed must be an integer in \[0, 4294967295\]"),
     (["seed=4294967296"], r"seed=4294967296: a seed must be an integer in \[0, 4294967295\]"),
     (["env.task_mode=per_seed", "+env.kwargs.task_seed=-3"], r"env.kwargs.task_seed=-3: a seed must be an integer"),
+    (["algo=teen", "algo.eval_rule=best"], "algo.eval_rule='best': algo=teen takes one of mean_action, argmax_q"),
+    (["algo=ccep", "algo.eval_rule=mean_action"], "algo.eval_rule='mean_action': algo=ccep takes one of context0"),
+    (["actor_eval_episodes=2"], r"actor_eval_episodes=2: must lie in \[0, budget.eval_episodes=1\]"),
+    (["actor_eval_every=0"], "actor_eval_every=0: must be >= 1 or null"),
 ])
 def test_bad_input_is_refused_before_any_compute(tiny, tmp_path, overrides, message):
     with pytest.raises(ConfigError, match=message):

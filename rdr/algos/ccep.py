@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -38,10 +39,7 @@ class CCEPConfig(AlgoConfig):
     # false: the partners' phi_k are stop-gradded (every method's RDR term); true: the literal gradient of
     # sum_k L_k, which on CCEP's one shared network is exactly twice as strong (docs/fidelity.md).
     partner_gradient: bool = False
-
-    def __post_init__(self) -> None:  # runs when the composed config becomes this object, before any run
-        if self.eval_rule not in EVAL_RULES:
-            raise ValueError(f"algo.eval_rule={self.eval_rule!r}: CCEP evaluates with one of {EVAL_RULES}")
+    choices: ClassVar[dict[str, tuple[str, ...]]] = {"eval_rule": EVAL_RULES}
 
 
 # Exploration styles, the value context k maximises from the twin estimates (q1, q2): context k takes

@@ -22,6 +22,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -50,12 +51,7 @@ class TEENConfig(AlgoConfig):
     # mean_action: the members' mean action (ED2/SUNRISE; the spec's); argmax_q: at each state the member whose
     # action its own critic values most, argmax_k Q_k1(s, pi_k(s)) (the spec's secondary metric)
     eval_rule: str = "mean_action"
-
-    def __post_init__(self) -> None:  # runs when the composed config becomes this object, before any run
-        if self.teen_variant not in VARIANTS:
-            raise ValueError(f"algo.teen_variant={self.teen_variant!r}: choose one of {VARIANTS}")
-        if self.eval_rule not in EVAL_RULES:
-            raise ValueError(f"algo.eval_rule={self.eval_rule!r}: TEEN evaluates with one of {EVAL_RULES}")
+    choices: ClassVar[dict[str, tuple[str, ...]]] = {"teen_variant": VARIANTS, "eval_rule": EVAL_RULES}
 
 
 class TEEN(ActorCritic):
@@ -68,6 +64,8 @@ class TEEN(ActorCritic):
 
     def __init__(self, spec: EnvSpec, cfg: TEENConfig, n_actors: int, beta: float, device: torch.device,
                  seed: int) -> None:
+        if cfg.teen_variant not in VARIANTS:
+            raise ValueError(f"algo.teen_variant={cfg.teen_variant!r}: choose one of {VARIANTS}")
         super().__init__(spec, cfg, n_actors, beta, device, seed)
         n = n_actors
         # A twin critic per member: critic h * N + k is head h of member k, trained on minibatch k. The
