@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 import torch
 from helpers import TINY, compose_config, q_value
+from test_analysis_helpers import write_run
 
 import rdr.train as train
 from analysis.cells import cell_identity, flatten
@@ -156,6 +157,17 @@ def test_ccep_eval_rules_pick_what_they_say():
     np.testing.assert_array_equal(agent.eval_act(obs[0].numpy()), actions[best, 0].numpy())
 
 
+def test_a_rule_that_plays_one_actor_is_that_actors_recorded_return():
+    """CCEP's context0 rule is actor 0 alone: its evaluation equals the per-actor columns of actor 0, exactly."""
+    def env():
+        return make_env("RDR/Nav2D-v1", 100, max_episode_steps=30, task_mode="per_episode")
+
+    torch.manual_seed(0)
+    agent = CCEP(train.env_spec(env()), CCEPConfig(name="ccep", hidden=[8]), 3, 0.0, CPU, seed=0)
+    assert train.evaluate(agent, env(), 3, seed=100) == list(evaluate_actors(agent, [env() for _ in range(3)], 3,
+                                                                              seed=100)[0])
+
+
 @pytest.mark.parametrize("method", ["darc", "teen", "ccep", "cmaes"])
 def test_actor_values_are_each_actors_critic_by_hand(method):
     """DARC: critic i; TEEN: Q_k1 = critic k; CCEP: min(Q1, -head2) of its one critic; CMAES: the shared Q1."""
@@ -237,6 +249,19 @@ def test_later_algo_keys_leave_the_identity_at_their_old_values():
     cell = cell_identity(flatten(default))
     assert cell["algo.eval_rule"] == "mean_action" and cell["algo.log_n_offset"] is False
     assert cell_identity(flatten(chosen))["algo.eval_rule"] == "argmax_q"
+
+
+def test_ccep_runs_with_and_without_the_partner_gradient_are_never_one_cell(tmp_path, capsys):
+    root = tmp_path / "runs"
+    for seed in range(2):
+        write_run(root, "ccep", "hopper", 0.001, seed, final=-1.0)  # CCEP is a Table I method
+        write_run(root, "ccep", "hopper", 0.001, seed, final=-2.0, identity={"algo.partner_gradient": True})
+    assert main(["summary", str(root), "--by", "algo", "--format", "csv"]) == 0
+    frame = pd.read_csv(io.StringIO(capsys.readouterr().out))
+    assert dict(zip(frame["algo.partner_gradient"], frame["mean"])) == {False: -1.0, True: -2.0}
+    assert main(["table", "1", str(root)]) == 1
+    err = capsys.readouterr().err
+    assert "algo.partner_gradient: True (2 runs" in err and "; False (2 runs" in err
 
 
 def test_runs_written_before_the_actors_were_scored_are_read_and_shown_as_unscored(capsys):
