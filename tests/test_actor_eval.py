@@ -122,7 +122,10 @@ def test_evaluate_actors_plays_the_rules_episodes_on_each_actors_own_env():
 
 # ----- the rules, and the values they and the analysis use ------------------------------------------------
 def hand_built_teen() -> TEEN:
-    """Constant actions per member, and critic k's value fixed by its bias: member 1 is Q_k1's best."""
+    """Constant actions a_k per member; every critic m is Q_m(s, a) = 10 max(a_1, 0) + b_m, with b = (0, 2, 1)
+    for the Q_k1 and (9, -9, 0) for the Q_k2. a_1 = 0.1 tanh(0.5, -0.2, 1.5) = (0.046, -0.020, 0.091), so
+    Q_k1(s, a_k) = (0.46, 2, 1.91): member 1 is its own critic's best; the mean of all six critics,
+    10 max(a_1, 0) + 0.5, is highest for member 2."""
     agent = build(TEEN, TEENConfig, 3)
     with torch.no_grad():
         agent.actors.net.head.weight.zero_()
@@ -130,8 +133,9 @@ def hand_built_teen() -> TEEN:
         for layer in (*agent.critics.net.hidden, agent.critics.net.head):
             layer.weight.zero_()
             layer.bias.zero_()
-        agent.critics.net.head.bias[:3, 0, 0] = torch.tensor([0.0, 2.0, 1.0])  # Q_k1 = critic k
-        agent.critics.net.head.bias[3:, 0, 0] = torch.tensor([9.0, -9.0, 0.0])  # the Q_k2: never asked
+        agent.critics.net.hidden[0].weight[:, 2, 0] = 1.0  # hidden unit 0 = max(a_1, 0) (inputs: s_1, s_2, a_1, a_2)
+        agent.critics.net.head.weight[:, 0, 0] = 10.0
+        agent.critics.net.head.bias[:, 0, 0] = torch.tensor([0.0, 2.0, 1.0, 9.0, -9.0, 0.0])
     return agent
 
 
@@ -140,8 +144,9 @@ def test_teen_eval_rules_pick_what_they_say():
     actions = 0.1 * np.tanh(np.array([[0.5, -1.0], [-0.2, 0.3], [1.5, 0.1]], dtype=np.float32))
     agent = hand_built_teen()
     np.testing.assert_allclose(agent.eval_act(obs), actions.mean(axis=0), rtol=1e-6)
-    agent.cfg.eval_rule = "argmax_q"
-    np.testing.assert_allclose(agent.eval_act(obs), actions[1], rtol=1e-6)
+    for rule, member in (("argmax_q", 1), ("argmax_mean_q", 2)):
+        agent.cfg.eval_rule = rule
+        np.testing.assert_allclose(agent.eval_act(obs), actions[member], rtol=1e-6)
 
 
 def test_ccep_eval_rules_pick_what_they_say():

@@ -13,8 +13,9 @@ TEEN has no public code and only its abstract is available; this is the spec's r
   without its constant log p(k) = -log N: a constant per step changes nothing but the value of living
   longer, and a positive one pays a member to stay out of a terminal goal (docs/fidelity.md, "TEEN");
   `log_n_offset=true` restores the constant (the spec's literal bonus), for the sensitivity of that choice;
-- evaluation (`eval_rule`): the mean action over the members (the ED2/SUNRISE convention, the default), or
-  argmax_k Q_k1(s, pi_k(s)) per state; TEEN's own is unverified.
+- evaluation (`eval_rule`): the mean action over the members (SUNRISE's evaluation, the default),
+  argmax_k Q_k1(s, pi_k(s)) per state, or argmax_k of the mean of all critics at pi_k(s) per state (SUNRISE's
+  UCB selection without its bonus); TEEN's own is unverified.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from rdr.config import AlgoConfig
 from rdr.nets import CriticEnsemble, EnsembleMLP, adam
 
 VARIANTS = ("full", "no_disc")
-EVAL_RULES = ("mean_action", "argmax_q")
+EVAL_RULES = ("mean_action", "argmax_q", "argmax_mean_q")
 LOG_D_FLOOR = math.log(1e-3)  # log D is clipped here, so one confident "not k" cannot dominate the reward
 
 
@@ -48,8 +49,9 @@ class TEENConfig(AlgoConfig):
     # true: the bonus is the mutual-information reward alpha (log D + log N), positive where D recognises the
     # member; false: alpha log D <= 0 (docs/fidelity.md, "TEEN's bonus and termination")
     log_n_offset: bool = False
-    # mean_action: the members' mean action (ED2/SUNRISE; the spec's); argmax_q: at each state the member whose
-    # action its own critic values most, argmax_k Q_k1(s, pi_k(s)) (the spec's secondary metric)
+    # mean_action: the members' mean action (SUNRISE's evaluation; the spec's); argmax_q: at each state the member
+    # whose action its own critic values most, argmax_k Q_k1(s, pi_k(s)) (the spec's secondary metric);
+    # argmax_mean_q: the member whose action all 2N critics value most on average (SUNRISE's UCB pick, lambda 0)
     eval_rule: str = "mean_action"
     choices: ClassVar[dict[str, tuple[str, ...]]] = {"teen_variant": VARIANTS, "eval_rule": EVAL_RULES}
 
@@ -102,7 +104,11 @@ class TEEN(ActorCritic):
             actions, _ = self.actors(obs_t)
             if self.cfg.eval_rule == "mean_action":
                 return actions.mean(dim=0)[0].cpu().numpy()
-            best = self.actor_values(obs_t)[:, 0].argmax()  # the first maximum: ties go to member 1
+            if self.cfg.eval_rule == "argmax_q":
+                values = self.actor_values(obs_t)[:, 0]
+            else:  # every member's action under all 2N critics: [2N, N], averaged over the critics
+                values = self.critics(obs_t.expand(self.n_actors, -1), actions[:, 0]).mean(dim=0)
+            best = values.argmax()  # the first maximum: ties go to member 1
         return actions[best, 0].cpu().numpy()
 
     # ----- critics ------------------------------------------------------------------------------------------
