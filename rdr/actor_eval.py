@@ -8,7 +8,7 @@ so eval.csv's other columns and the final return are what they are without it (t
 
 Beside the returns, each actor's value under the critic that judges it (`Agent.actor_values`) on the run's
 fixed diversity batch: the analysis picks "the best actor by its critic" from these, never from a test
-return (docs/fidelity.md, "Per-actor evaluation").
+return (docs/fidelity.md, "Evaluation: the rule, and every actor on its own").
 """
 
 from __future__ import annotations
@@ -67,8 +67,8 @@ class ActorScorer:
         return self.every is None or step % self.every == 0 or step > self.final_after
 
     def columns(self, agent: Agent, step: int, states: Tensor) -> dict[str, float]:
-        n, e = self.n_actors, self.episodes
-        if self.due(step):
+        n, e, due = self.n_actors, self.episodes, self.due(step)
+        if due:
             if self.envs is None:
                 self.envs = [self.make_env() for _ in range(n)]
             returns = evaluate_actors(agent, self.envs, e, self.seed)
@@ -76,7 +76,7 @@ class ActorScorer:
                 values = agent.actor_values(states).mean(dim=-1).cpu().numpy()
         else:
             returns, values = np.full((n, e), np.nan), np.full(n, np.nan)
-        row = {"actor_episodes": float(e if np.isfinite(values).all() else 0)}
+        row = {"actor_episodes": float(e if due else 0)}
         for i in range(n):
             row[f"actor{i}_return_mean"] = float(returns[i].mean())
             row.update({f"actor{i}_return_{k}": float(r) for k, r in enumerate(returns[i])})
