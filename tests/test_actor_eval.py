@@ -16,11 +16,12 @@ import pandas as pd
 import pytest
 import torch
 from helpers import TINY, compose_config, q_value
-from test_analysis_helpers import write_run
+from test_analysis_helpers import STEPS, write_run
 
 import rdr.train as train
 from analysis.cells import cell_identity, flatten
 from analysis.cli import main
+from analysis.figures import mechanism_curves
 from analysis.rescoring import UNSCORED, rescore
 from analysis.runs import load_runs
 from rdr.actor_eval import evaluate_actors
@@ -267,6 +268,40 @@ def test_ccep_runs_with_and_without_the_partner_gradient_are_never_one_cell(tmp_
     assert main(["table", "1", str(root)]) == 1
     err = capsys.readouterr().err
     assert "algo.partner_gradient: True (2 runs" in err and "; False (2 runs" in err
+
+
+def test_rescoring_by_hand_ties_to_the_first_actor_and_a_gap_in_the_final_window_is_unscored(tmp_path):
+    """Final window: steps 800, 900, 1000. Actor 0 returns 1, actor 1 returns 3; their critics tie at 800
+    (actor 0 is taken), then prefer actor 1. best_critic: (1 + 3 + 3) / 3; actor_mean: 2."""
+    q1 = np.where(STEPS >= 900, 0.9, 0.5)
+    columns = {"actor0_return_mean": 1.0, "actor1_return_mean": 3.0, "actor0_q": 0.5, "actor1_q": q1}
+    write_run(tmp_path / "a", "darc", "nav2d_v1", 0.0, 0, final=-5.0, columns=columns)
+    write_run(tmp_path / "b", "darc", "nav2d_v1", 0.0, 0, final=-5.0,
+              columns={**columns, "actor1_q": np.where(STEPS == 900, np.nan, q1)})  # not scored at step 900
+    runs = load_runs([tmp_path / "a"])
+    assert rescore(runs, "best_critic").runs[0].final_return == pytest.approx(7 / 3)
+    assert rescore(runs, "actor_mean").runs[0].final_return == pytest.approx(2.0)
+    assert rescore(runs, "rule").runs[0].final_return == pytest.approx(-5.0)
+    gap = rescore(load_runs([tmp_path / "b"]), "best_critic")
+    assert gap.runs[0].status == UNSCORED and "lack the per-actor evaluations" in gap.warnings[-1]
+
+
+def test_the_mechanism_figure_shows_each_layers_overlap_baseline_against_rdr(tmp_path, capsys):
+    root = tmp_path / "runs"
+    for beta, overlap in ((0.0, 0.25), (0.001, 0.0)):
+        for seed in range(2):
+            write_run(root, "darc", "nav2d_v2", beta, seed, final=-8.0,
+                      columns={"unit_overlap_l1": 0.7, "unit_overlap_l2": overlap, "unit_overlap": overlap})
+    write_run(tmp_path / "old", "darc", "nav2d_v2", 0.0, 0, final=-8.0)  # before the overlap was logged
+    fig = mechanism_curves(load_runs([root]).runs, beta=0.001)
+    axes = fig.get_axes()
+    assert [ax.get_title().split(": ")[1] for ax in axes] == ["phi cosine", "dead units (phi)",
+                                                              "unit overlap, layer 1", "unit overlap, layer 2"]
+    assert {line.get_label(): set(line.get_ydata()) for line in axes[3].lines} == {"DARC": {0.25}, "Ours+DARC": {0.0}}
+    assert main(["figure", "diversity", str(tmp_path / "old"), "--out", str(tmp_path / "fig")]) == 0
+    assert "no diversity_unit_overlap figure" in capsys.readouterr().err
+    assert not (tmp_path / "fig" / "diversity_mechanism.png").exists()
+    assert (tmp_path / "fig" / "diversity_phi_cosine.png").exists()
 
 
 def test_runs_written_before_the_actors_were_scored_are_read_and_shown_as_unscored(capsys):

@@ -48,13 +48,13 @@ def write_run(
     phi_cosine: float = 0.5,
     error: str | None = None,
     identity: dict[str, object] | None = None,
-    evals: dict[str, object] | None = None,
+    columns: dict[str, object] | None = None,
 ) -> Path:
     """A run directory under ``root`` as training lays it out; returns its path.
 
     ``final`` shapes eval.csv; result.json's final_return is ``stored_final`` if given, else ``final``.
     ``identity`` sets more identity keys, dotted (``{"algo.nu": 0.05}``); they also name the directory.
-    ``evals`` adds eval.csv columns (a value per evaluation, or one for all)."""
+    ``columns`` adds eval.csv columns (a value per evaluation, or one for all)."""
     n_actors = PAPER_N_ACTORS[algo] if n_actors is None else n_actors
     extra = ",".join(f"{k}={v}" for k, v in (identity or {}).items())
     path = root / algo / env / f"beta{beta:g}-n{n_actors}" / extra / f"seed{seed}"
@@ -72,7 +72,7 @@ def write_run(
             "phi_inner": diversity * 10,
             "action_distance": 1.0 - diversity,
             "dead_frac": np.full(len(STEPS), 0.01),
-        } | (evals or {})
+        } | (columns or {})
         pd.DataFrame(evals).to_csv(path / "eval.csv", index=False)
         pd.DataFrame({"step": STEPS, "critic_loss": 1.0 / STEPS, "actor_loss": -STEPS / 10}).to_csv(
             path / "train.csv", index=False
