@@ -1,7 +1,13 @@
 """What scoring every actor alone costs at an evaluation (rdr/actor_eval.py), next to the rule's evaluation and
-the training between two evaluations, as the actor count grows.
+the training between two evaluations, as the actor count grows; or its share of one real run.
 
     python benchmarks/actor_eval_cost.py --algo darc --actors 2 5 10 25 --threads 1
+    python benchmarks/actor_eval_cost.py --run [OVERRIDES...]     # e.g. the demo: no overrides
+
+--run trains `python launch.py OVERRIDES` (threads=1, into a temporary directory) through rdr.train.run and
+times, inside that process, the per-actor evaluations (ActorScorer.columns), the rule's evaluations
+(rdr.train.evaluate) and the whole run, in wall and process CPU time: the share is measured under the same
+load as the rest of the run, which two runs one after the other on a shared machine are not.
 
 For each actor count N: an untrained agent, whose episodes all run to the horizon (the costliest evaluation, as
 early in a run); one rule evaluation (rdr.train.evaluate) and one per-actor evaluation
@@ -17,12 +23,20 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
+import tempfile
 import time
+from pathlib import Path
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import torch
 
-from rdr.actor_eval import evaluate_actors
+from benchmarks.common import compose
+from rdr import train
+from rdr.actor_eval import ActorScorer, evaluate_actors
 from rdr.algos import agent_class
 from rdr.buffer import ReplayBuffer
 from rdr.envs import make_env
@@ -63,8 +77,34 @@ def measure(args: argparse.Namespace, n: int) -> str:
     return f"| {n} | {r:.2f} | {a:.2f} | {a / r:.2f} | {interval:.1f} | {a / (interval + r):.3f} |"
 
 
+def timed_run(overrides: list[str]) -> None:
+    """The share of one run's time spent in per-actor and in rule evaluations (wall and CPU seconds)."""
+    spent = {"per-actor evaluation": [0.0, 0.0], "rule's evaluation": [0.0, 0.0]}
+
+    def timing(name: str, fn):
+        def wrapper(*args, **kwargs):
+            wall, cpu = time.perf_counter(), time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name][0] += time.perf_counter() - wall
+                spent[name][1] += time.process_time() - cpu
+        return wrapper
+
+    ActorScorer.columns = timing("per-actor evaluation", ActorScorer.columns)
+    train.evaluate = timing("rule's evaluation", train.evaluate)
+    with tempfile.TemporaryDirectory() as root:
+        wall, cpu = time.perf_counter(), time.process_time()
+        final = train.run(compose(*overrides, "threads=1", "progress=false", f"run_root={root}"))
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    print(f"launch.py {' '.join(overrides)}: final return {final:.6f}; whole run {wall:.1f} s wall, {cpu:.1f} s CPU")
+    for name, (w, c) in spent.items():
+        print(f"  {name}: {w:.1f} s wall ({100 * w / wall:.1f}%), {c:.1f} s CPU ({100 * c / cpu:.1f}%)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--run", nargs="*", metavar="OVERRIDE", help="time one run of launch.py OVERRIDES instead")
     parser.add_argument("--algo", default="darc")
     parser.add_argument("--actors", type=int, nargs="+", default=[2, 5, 10, 25])
     parser.add_argument("--env", default="RDR/Nav2D-v1", help="a gymnasium id")
@@ -75,6 +115,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
+    if args.run is not None:
+        timed_run(args.run)
+        return
     torch.set_num_threads(args.threads)
     print(f"{args.algo} on {args.env}, {args.episodes} episodes of {args.horizon} steps per evaluation, "
           f"{args.eval_every} training steps per interval, {args.threads} thread(s)")
