@@ -1,10 +1,10 @@
 """Which runs are the same experiment: cells keyed on every stored config value that differs.
 
-A run's identity is result.json's ``identity`` (the resolved config without runtime keys, see
-rdr/train.py identity_of), flattened to dotted keys (``algo.nu``, ``budget.total_steps``). Two runs are
-the same cell when their identities agree apart from the keys in NOT_CELL_KEYS and RETIRED_KEYS, with
-an absent key read as ABSENT_MEANS says. A key absent from some runs and not listed there is a difference
-(shown as ``<absent>``): a new key is never assumed to have the value older runs happened to use.
+A run's identity is result.json's ``identity`` (rdr/identity.py, which owns the rule), flattened to dotted
+keys (``algo.nu``, ``budget.total_steps``) by rdr.identity.flatten. Two runs are the same cell when their
+identities agree apart from the keys in NOT_CELL_KEYS and the runtime-only keys, with an absent key read as
+rdr.identity.ADDED_LATER says. A key absent from some runs and not listed there is a difference (shown as
+``<absent>``): a new key is never assumed to have the value older runs happened to use.
 """
 
 from __future__ import annotations
@@ -15,30 +15,16 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from rdr.config import ALGO_KEYS_ADDED_LATER, RUNTIME_KEYS
+from rdr.identity import absent_means, flatten, is_runtime_key
 
 NOT_CELL_KEYS = ("seed", "sweep")
 """seed: the replicate a cell averages over; sweep: names the directory, not what the run computes."""
 
-RETIRED_KEYS = tuple(RUNTIME_KEYS)
-"""Training's runtime-only keys (rdr/config.py): absent from new identities, but older runs may still
-store some that were made runtime-only later (budget.checkpoint_every, budget.log_every): ignored
-wherever present, as training itself does when it compares a stored identity."""
-
-ABSENT_MEANS: dict[str, Any] = {"compile": False, "device_type": "cpu"}
-"""What a key's absence means, for keys that rdr/train.py identity_of leaves out at their default
-(compile=False; device_type="cpu", which every run recorded before the key existed ran on). Add a line
-when training adds such a key. Per-algorithm keys added later (rdr/config.py ALGO_KEYS_ADDED_LATER, e.g.
-TEEN's algo.eval_rule) are read from training's own table (``absent_means``)."""
-
-
-def absent_means(identity: Mapping[str, Any]) -> dict[str, Any]:
-    """What each absent key means in this (flattened) identity: ABSENT_MEANS and its algorithm's later keys."""
-    later = ALGO_KEYS_ADDED_LATER.get(identity.get("algo.name"), {})
-    return {**ABSENT_MEANS, **{f"algo.{key}": value for key, value in later.items()}}
 
 ALIASES = {"algo": "algo.name", "env": "env.name"}
 """Short names accepted by --by (result.json's own top-level names)."""
+SHORT = {full: short for short, full in ALIASES.items()}
+"""The name a key added to a grouping is shown by: the short one where there is one, as --by writes it."""
 
 EXTRA_KEYS = ("seed", "status")
 """Keys --by accepts besides the identity's: the replicate and the run's outcome."""
@@ -60,16 +46,10 @@ class HasIdentity(Protocol):
     status: str
 
 
-def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested dicts to dotted keys; lists to tuples, so every value is hashable."""
-    flat: dict[str, Any] = {}
-    for key, value in config.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping) and value:
-            flat |= flatten(value, prefix=f"{name}.")
-        else:
-            flat[name] = _hashable(value)
-    return flat
+def flat_identity(identity: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored identity with dotted keys (rdr.identity.flatten); lists become tuples and mappings (an empty
+    env.kwargs, or one inside a list) JSON text, so every value is hashable."""
+    return {key: _hashable(value) for key, value in flatten(identity).items()}
 
 
 def _hashable(value: Any) -> Any:
@@ -81,9 +61,10 @@ def _hashable(value: Any) -> Any:
 
 
 def cell_identity(identity: Mapping[str, Any]) -> dict[str, Any]:
-    """The flattened identity that decides the cell: NOT_CELL_KEYS and RETIRED_KEYS removed, absent keys filled."""
-    cell = {k: v for k, v in identity.items() if k not in NOT_CELL_KEYS and k not in RETIRED_KEYS}
-    return {**absent_means(identity), **cell}
+    """The flattened identity that decides the cell: NOT_CELL_KEYS and runtime-only keys (which older runs may
+    store) removed, the absent keys filled as rdr.identity.ADDED_LATER says for its algorithm."""
+    cell = {k: v for k, v in identity.items() if k not in NOT_CELL_KEYS and not is_runtime_key(k)}
+    return {**absent_means(identity.get("algo.name")), **cell}
 
 
 def cell_of(run: HasIdentity) -> tuple[tuple[str, Any], ...]:
@@ -99,7 +80,7 @@ def value_of(run: HasIdentity, key: str) -> Any:
         return run.status
     if key in run.identity:
         return run.identity[key]
-    return absent_means(run.identity).get(key, ABSENT)
+    return absent_means(run.identity.get("algo.name")).get(key, ABSENT)
 
 
 _FIRST = ("algo.name", "env.name", "beta", "n_actors")
@@ -118,7 +99,8 @@ def varying_keys(runs: Sequence[HasIdentity]) -> list[str]:
 
 
 def known_keys(runs: Sequence[HasIdentity]) -> list[str]:
-    return _ordered({k for r in runs for k in (*r.identity, *absent_means(r.identity))}) + list(EXTRA_KEYS)
+    keys = {k for r in runs for k in (*r.identity, *absent_means(r.identity.get("algo.name")))}
+    return _ordered(keys) + list(EXTRA_KEYS)
 
 
 def check_keys(runs: Sequence[HasIdentity], keys: Sequence[str], option: str = "--by") -> None:
@@ -184,7 +166,8 @@ def group_runs(runs: Sequence[HasIdentity], by: Sequence[str], option: str = "--
         splitting = {k for g in groups.values() for k in varying_keys(g) if k not in named}
         if not splitting:
             break
-        keys.append(min(_ordered(splitting), key=lambda k: not k.endswith(".name")))
+        added = min(_ordered(splitting), key=lambda k: not k.endswith(".name"))
+        keys.append(SHORT.get(added, added))
     ordered = dict(sorted(groups.items(), key=lambda item: tuple(map(_sort_key, item[0]))))
     return Grouping(tuple(keys), tuple(keys[len(by):]), ordered)
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.cells import cell_of, check_uniform, flatten
+from analysis.cells import cell_of, check_uniform, flat_identity
 from analysis.grids import CellKey, describe_cell
 
 STATUSES = ("completed", "running", "interrupted", "failed", "diverged", "pruned")  # pruned: stopped by rdr.tune
@@ -157,7 +157,7 @@ def _load_run(path: Path, stale_after_s: float, now: float, flagged: list[str]) 
         budget=budget,
         final_return=final_return,
         error=result.get("error"),
-        identity=flatten(result["identity"]),
+        identity=flat_identity(result["identity"]),
         evals=evals,
     )
 
@@ -210,7 +210,8 @@ def _dedupe(runs: Iterable[Run], flagged: list[str]) -> list[Run]:
             best[slot] = run
             continue
         keep, drop = sorted((run, other), key=lambda r: (r.status == "completed", r.steps), reverse=True)
-        flagged.append(f"duplicate seed {run.seed} of {run.key}: using {keep.path}, ignoring {drop.path}")
+        flagged.append(f"duplicate seed {run.seed} of {describe_cell(run.key)}: using {keep.path}, "
+                       f"ignoring {drop.path}")
         best[slot] = keep
     return sorted(best.values(), key=lambda r: (r.key, r.seed))
 

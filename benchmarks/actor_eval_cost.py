@@ -4,7 +4,7 @@ the training between two evaluations, as the actor count grows; or its share of 
     python benchmarks/actor_eval_cost.py --algo darc --actors 2 5 10 25 --threads 1
     python benchmarks/actor_eval_cost.py --run [OVERRIDES...]     # e.g. the demo: no overrides
 
---run trains `python launch.py OVERRIDES` (threads=1, into a temporary directory) through rdr.train.run and
+--run trains `python launch.py OVERRIDES` (threads=1, into a temporary directory) through rdr.lifecycle.run and
 times, inside that process, the per-actor evaluations (ActorScorer.columns), the rule's evaluations
 (rdr.train.evaluate) and the whole run, in wall and process CPU time: the share is measured under the same
 load as the rest of the run, which two runs one after the other on a shared machine are not.
@@ -35,12 +35,13 @@ import numpy as np
 import torch
 
 from benchmarks.common import compose
-from rdr import train
+from rdr import lifecycle, train
 from rdr.actor_eval import ActorScorer, evaluate_actors
 from rdr.algos import agent_class
 from rdr.buffer import ReplayBuffer
+from rdr.build import env_spec
 from rdr.envs import make_env
-from rdr.train import env_spec, evaluate
+from rdr.train import evaluate
 
 
 def seconds(fn) -> float:
@@ -95,7 +96,7 @@ def timed_run(overrides: list[str]) -> None:
     train.evaluate = timing("rule's evaluation", train.evaluate)
     with tempfile.TemporaryDirectory() as root:
         wall, cpu = time.perf_counter(), time.process_time()
-        final = train.run(compose(*overrides, "threads=1", "progress=false", f"run_root={root}"))
+        final = lifecycle.run(compose(*overrides, "threads=1", "progress=false", f"run_root={root}"))
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     print(f"launch.py {' '.join(overrides)}: final return {final:.6f}; whole run {wall:.1f} s wall, {cpu:.1f} s CPU")
     for name, (w, c) in spent.items():

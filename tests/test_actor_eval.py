@@ -15,35 +15,27 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import TINY, compose_config, q_value
-from test_analysis_helpers import STEPS, write_run
+from helpers import NAV_SPEC, TINY, compose_config, make, q_value
+from synthetic_runs import STEPS, write_run
 
+import rdr.lifecycle as lifecycle
 import rdr.train as train
-from analysis.cells import cell_identity, flatten
+from analysis.cells import cell_identity, flat_identity
 from analysis.cli import main
 from analysis.figures import mechanism_curves
 from analysis.rescoring import UNSCORED, rescore
 from analysis.runs import load_runs
 from rdr.actor_eval import evaluate_actors
-from rdr.algos import EnvSpec, agent_class
-from rdr.algos.ccep import CCEP, CCEPConfig
-from rdr.algos.darc import DARC, DARCConfig
-from rdr.algos.evolutionary import CMAES, CMAESConfig
-from rdr.algos.teen import TEEN, TEENConfig
-from rdr.config import ALGO_KEYS_ADDED_LATER
+from rdr.algos import agent_class
+from rdr.algos.teen import TEEN
+from rdr.build import env_spec, make_run_env
 from rdr.envs import make_env
+from rdr.identity import ADDED_LATER, identity_of
 from rdr.regularizer import distinguishability, unit_metrics
-from rdr.runs import load_agent, make_run_env
+from rdr.runs import load_agent
 
-SPEC = EnvSpec(obs_dim=2, act_dim=2, max_action=np.full(2, 0.1, dtype=np.float32))
-CPU = torch.device("cpu")
 LEGACY = Path(__file__).resolve().parent / "data" / "legacy_runs"
 TIMING = ["wall_time_s", "env_steps_per_s"]
-
-
-def build(cls, cfg_cls, n: int, **cfg):
-    torch.manual_seed(0)
-    return cls(SPEC, cfg_cls(name=cls.name, **{"hidden": [8], "batch_size": 4, **cfg}), n, 0.0, CPU, seed=0)
 
 
 class Alone:
@@ -69,8 +61,8 @@ def test_actor_returns_leave_the_run_unchanged_equal_direct_evaluations_and_resc
     overrides = [*TINY, "env.task_mode=per_episode", "budget.eval_episodes=3", "budget.total_steps=200",
                  "budget.final_window=200", "trajectory_starts=0"]
     on, off = tmp_path / "on" / "run", tmp_path / "off" / "run"  # one experiment (a runtime key differs): two roots
-    final_on = train.run(compose_config(*overrides), on)
-    final_off = train.run(compose_config(*overrides, "actor_eval_episodes=0"), off)
+    final_on = lifecycle.run(compose_config(*overrides), on)
+    final_off = lifecycle.run(compose_config(*overrides, "actor_eval_episodes=0"), off)
     assert final_on == final_off  # bit for bit
     with_actors, without = pd.read_csv(on / "eval.csv"), pd.read_csv(off / "eval.csv")
     assert "actor1_return_mean" not in without.columns
@@ -109,8 +101,7 @@ def test_evaluate_actors_plays_the_rules_episodes_on_each_actors_own_env():
     def env():
         return make_env("RDR/Nav2D-v1", 100, max_episode_steps=40)
 
-    torch.manual_seed(0)
-    agent = DARC(train.env_spec(env()), DARCConfig(name="darc", hidden=[8]), 3, 0.0, CPU, seed=0)
+    agent = make("darc", 3, spec=env_spec(env()))
     with torch.no_grad():  # actor 0: the constant step (0.25, 0.25) / 3, from (0, 0) to the goal (0.25, 0.25)
         agent.actors.net.head.weight[0].zero_()
         agent.actors.net.head.bias[0].fill_(math.atanh(0.25 / 3 / 0.1))
@@ -127,7 +118,7 @@ def hand_built_teen() -> TEEN:
     for the Q_k1 and (9, -9, 0) for the Q_k2. a_1 = 0.1 tanh(0.5, -0.2, 1.5) = (0.046, -0.020, 0.091), so
     Q_k1(s, a_k) = (0.46, 2, 1.91): member 1 is its own critic's best; the mean of all six critics,
     10 max(a_1, 0) + 0.5, is highest for member 2."""
-    agent = build(TEEN, TEENConfig, 3)
+    agent = make("teen", 3, spec=NAV_SPEC)
     with torch.no_grad():
         agent.actors.net.head.weight.zero_()
         agent.actors.net.head.bias.copy_(torch.tensor([[[0.5, -1.0]], [[-0.2, 0.3]], [[1.5, 0.1]]]))
@@ -151,7 +142,7 @@ def test_teen_eval_rules_pick_what_they_say():
 
 
 def test_ccep_eval_rules_pick_what_they_say():
-    agent = build(CCEP, CCEPConfig, 5)
+    agent = make("ccep", 5, spec=NAV_SPEC)
     obs = torch.tensor([[0.3, -0.4]])
     with torch.no_grad():
         actions, _ = agent.actors(obs)
@@ -168,8 +159,7 @@ def test_a_rule_that_plays_one_actor_is_that_actors_recorded_return():
     def env():
         return make_env("RDR/Nav2D-v1", 100, max_episode_steps=30, task_mode="per_episode")
 
-    torch.manual_seed(0)
-    agent = CCEP(train.env_spec(env()), CCEPConfig(name="ccep", hidden=[8]), 3, 0.0, CPU, seed=0)
+    agent = make("ccep", 3, spec=env_spec(env()))
     assert train.evaluate(agent, env(), 3, seed=100) == list(evaluate_actors(agent, [env() for _ in range(3)], 3,
                                                                               seed=100)[0])
 
@@ -177,8 +167,8 @@ def test_a_rule_that_plays_one_actor_is_that_actors_recorded_return():
 @pytest.mark.parametrize("method", ["darc", "teen", "ccep", "cmaes"])
 def test_actor_values_are_each_actors_critic_by_hand(method):
     """DARC: critic i; TEEN: Q_k1 = critic k; CCEP: min(Q1, -head2) of its one critic; CMAES: the shared Q1."""
-    agent = {"darc": lambda: build(DARC, DARCConfig, 3), "teen": lambda: build(TEEN, TEENConfig, 3),
-             "ccep": lambda: build(CCEP, CCEPConfig, 3), "cmaes": lambda: build(CMAES, CMAESConfig, 4)}[method]()
+    agent = {"darc": lambda: make("darc", 3, spec=NAV_SPEC), "teen": lambda: make("teen", 3, spec=NAV_SPEC),
+             "ccep": lambda: make("ccep", 3, spec=NAV_SPEC), "cmaes": lambda: make("cmaes", 4, spec=NAV_SPEC)}[method]()
     obs = torch.randn(6, 2, generator=torch.Generator().manual_seed(3))
     actions, _ = agent.actor_outputs(obs)
     critics = agent.learner.critics if method == "cmaes" else agent.critics
@@ -210,7 +200,7 @@ def test_unit_overlap_and_dead_units_by_hand():
 
 
 def test_the_agents_diversity_reports_each_layer():
-    agent = build(CCEP, CCEPConfig, 3, hidden=[8, 8])
+    agent = make("ccep", 3, spec=NAV_SPEC, hidden=[8, 8])
     metrics = agent.diversity(torch.randn(32, 2, generator=torch.Generator().manual_seed(0)))
     layers = agent.actor_layers(torch.zeros(1, 2))
     assert [h.shape for h in layers] == [(3, 1, 8), (3, 1, 8)]
@@ -223,7 +213,7 @@ def test_ccep_partner_gradient_is_exactly_twice_the_stop_gradient_on_the_shared_
     obs = torch.randn(16, 2, generator=torch.Generator().manual_seed(1))
     grads = {}
     for literal in (False, True):
-        agent = build(CCEP, CCEPConfig, 5, partner_gradient=literal)
+        agent = make("ccep", 5, spec=NAV_SPEC, partner_gradient=literal)
         _, phi = agent.actors(obs)
         loss = agent.rdr_loss(None, phi).sum()
         representation = [p for layer in agent.actors.net.net.hidden for p in layer.parameters()]
@@ -237,24 +227,25 @@ def test_ccep_partner_gradient_is_exactly_twice_the_stop_gradient_on_the_shared_
 def test_teen_log_n_offset_adds_exactly_log_n_to_the_bonus():
     obs = torch.randn(3, 4, 2, generator=torch.Generator().manual_seed(2))
     act = torch.randn(3, 4, 2, generator=torch.Generator().manual_seed(3))
-    plain = build(TEEN, TEENConfig, 3).diversity_bonus(obs, act)
-    offset = build(TEEN, TEENConfig, 3, log_n_offset=True).diversity_bonus(obs, act)
+    plain = make("teen", 3, spec=NAV_SPEC).diversity_bonus(obs, act)
+    offset = make("teen", 3, spec=NAV_SPEC, log_n_offset=True).diversity_bonus(obs, act)
     torch.testing.assert_close(offset, plain + math.log(3), rtol=0, atol=1e-6)
     assert (plain <= 0).all() and (offset > 0).any()
 
 
 # ----- identity and the analysis' reading of it ---------------------------------------------------------------
 def test_later_algo_keys_leave_the_identity_at_their_old_values():
-    for algo, later in ALGO_KEYS_ADDED_LATER.items():  # the config classes declare the table's values
-        defaults = {f.name: f.default for f in fields(agent_class(algo).config_class)}
-        assert {key: defaults[key] for key in later} == later, algo
-    default = train.identity_of(train.to_config(compose_config(*TINY, "algo=teen")), 5)
+    for key, added in ADDED_LATER.items():  # the config classes declare the table's values as their defaults
+        for algo, value in (added.absent_means.items() if added.per_algo else ()):
+            defaults = {f.name: f.default for f in fields(agent_class(algo).config_class)}
+            assert defaults[key.removeprefix("algo.")] == value, (algo, key)
+    default = identity_of(lifecycle.to_config(compose_config(*TINY, "algo=teen")), 5)
     assert not {"eval_rule", "log_n_offset"} & set(default["algo"])
-    chosen = train.identity_of(train.to_config(compose_config(*TINY, "algo=teen", "algo.eval_rule=argmax_q")), 5)
+    chosen = identity_of(lifecycle.to_config(compose_config(*TINY, "algo=teen", "algo.eval_rule=argmax_q")), 5)
     assert chosen["algo"]["eval_rule"] == "argmax_q"
-    cell = cell_identity(flatten(default))
+    cell = cell_identity(flat_identity(default))
     assert cell["algo.eval_rule"] == "mean_action" and cell["algo.log_n_offset"] is False
-    assert cell_identity(flatten(chosen))["algo.eval_rule"] == "argmax_q"
+    assert cell_identity(flat_identity(chosen))["algo.eval_rule"] == "argmax_q"
 
 
 def test_ccep_runs_with_and_without_the_partner_gradient_are_never_one_cell(tmp_path, capsys):

@@ -1,6 +1,7 @@
 """Loading a trained agent from its run directory (rdr/runs.py) and rendering it (rdr/render.py)."""
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -10,27 +11,29 @@ from helpers import TINY, compose_config
 from omegaconf import OmegaConf
 from PIL import Image
 
+import rdr.lifecycle as lifecycle
 import rdr.train as train
 from rdr import render
 from rdr.algos import agent_class
+from rdr.build import env_spec, make_run_env
 from rdr.checkpoint import read_agent
 from rdr.records import RunDirectory
-from rdr.runs import agent_file, load_agent, load_config, make_run_env
+from rdr.runs import agent_file, load_agent, load_config
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     """A tiny completed DARC run on 2DNav-v1 that keeps its last checkpoint (step 200) beside agent.pt."""
     path = tmp_path_factory.mktemp("run") / "darc"
-    train.run(compose_config(*TINY, "keep_checkpoint=true"), path)
+    lifecycle.run(compose_config(*TINY, "keep_checkpoint=true"), path)
     return path
 
 
 def fake_run(path, env, algo="darc"):
     """A run directory with an untrained agent, as training would leave it: result.json and agent.pt."""
-    cfg = train.to_config(compose_config(*TINY, f"env={env}", f"algo={algo}", "beta=0"))
+    cfg = lifecycle.to_config(compose_config(*TINY, f"env={env}", f"algo={algo}", "beta=0"))
     env_ = make_run_env(cfg, 0)
-    agent = agent_class(algo)(train.env_spec(env_), cfg.algo, cfg.algo.default_actors, 0.0, torch.device("cpu"), 0)
+    agent = agent_class(algo)(env_spec(env_), cfg.algo, cfg.algo.default_actors, 0.0, torch.device("cpu"), 0)
     path.mkdir(parents=True)
     (path / "result.json").write_text(json.dumps({"config": OmegaConf.to_container(OmegaConf.structured(cfg))}))
     torch.save(agent.state_dict(), path / "agent.pt")
@@ -49,7 +52,7 @@ def gif_frames(path):
 # ----- rdr/runs.py ---------------------------------------------------------------------------------------
 def test_load_config_rebuilds_the_typed_config(run_dir):
     cfg = load_config(run_dir)
-    expected = train.to_config(compose_config(*TINY, "keep_checkpoint=true"))
+    expected = lifecycle.to_config(compose_config(*TINY, "keep_checkpoint=true"))
     assert cfg == expected and type(cfg.algo).__name__ == "DARCConfig"
 
 
@@ -76,7 +79,7 @@ def test_load_agent_prefers_agent_pt_then_the_checkpoint(run_dir, tmp_path):
 
 def test_make_run_env_gives_the_trainers_task(tmp_path):
     """per_seed tasks: the env rebuilt from the config has the task the run trained and was evaluated on."""
-    cfg = train.to_config(compose_config(*TINY, "env.task_mode=per_seed", "seed=3"))
+    cfg = lifecycle.to_config(compose_config(*TINY, "env.task_mode=per_seed", "seed=3"))
     trainer = train.Trainer(cfg, 2, torch.device("cpu"), RunDirectory(tmp_path))
     rebuilt = make_run_env(cfg, cfg.seed + 100)
     np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.eval_env.unwrapped.goal)
@@ -93,6 +96,39 @@ def test_2d_gif_of_the_trained_policy(run_dir, tmp_path, capsys):
     assert not np.array_equal(frames[0], frames[-1])  # the point moved
 
 
+def test_2d_render_says_what_it_renders_shows_progress_and_stops_at_the_episodes_end(run_dir, tmp_path, capsys,
+                                                                                     monkeypatch):
+    monkeypatch.setattr(render, "PLANE_MAX_FRAMES", 11)  # the default stride keeps a video this many frames long
+    out = tmp_path / "nav.gif"
+    assert render.main([str(run_dir), "--out", str(out), "--size", "96"]) == 0
+    err = capsys.readouterr().err
+    # the tiny run's episodes last 50 steps (env.max_episode_steps) unless they reach the goal
+    steps = int(re.search(r"from reset seed 100: (\d+) steps \(episode return -?[\d.]+\), 11 frames ->", err)[1])
+    assert steps == 50 and "11/11" in err  # the progress bar's last state
+    assert len(gif_frames(out)) == 11  # steps 0, 5, ..., 50: the episode's end, then nothing more
+
+
+def test_2d_frames_label_their_axes(run_dir):
+    geometry = render.task_geometry(make_run_env(load_config(run_dir), 100))
+    _, ax = render.plane_axes(np.zeros((3, 2)), geometry, "t", 96)
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("x position", "y position")
+
+
+def test_gif_frames_are_streamed_as_changed_rectangles_and_read_back_exactly(tmp_path):
+    frames = []
+    for t in range(12):  # a 3-colour scene: a square moving over a background, a fixed bar
+        frame = np.full((40, 50, 3), 240, dtype=np.uint8)
+        frame[30:35, :] = (10, 20, 200)
+        frame[5 + t:10 + t, 5 + 2 * t:10 + 2 * t] = (200, 30, 30)
+        frames.append(frame)
+    frames.append(frames[-1].copy())  # an unchanged frame
+    render.write_gif(iter(frames), tmp_path / "a.gif", duration_ms=40)
+    read = gif_frames(tmp_path / "a.gif")
+    assert len(read) == len(frames) and all(np.array_equal(a, b) for a, b in zip(read, frames))
+    with Image.open(tmp_path / "a.gif") as gif:
+        assert gif.info["loop"] == 0 and gif.info["duration"] == 40
+
+
 @pytest.mark.parametrize(("steps", "stride", "frames"), [(6, 3, 3), (7, 3, 4), (6, 1, 7)])
 def test_stride_keeps_every_kth_frame_and_the_last(run_dir, tmp_path, steps, stride, frames):
     out = tmp_path / "nav.gif"
@@ -105,7 +141,7 @@ def test_bad_output_and_missing_ffmpeg_are_clear(run_dir, tmp_path, monkeypatch,
     assert "give a .gif or .mp4" in capsys.readouterr().err
     monkeypatch.setattr(render, "has_ffmpeg", lambda: False)
     assert render.main([str(run_dir), "--out", str(tmp_path / "nav.mp4")]) == 1
-    assert "pip install imageio-ffmpeg" in capsys.readouterr().err
+    assert 'imageio-ffmpeg package: pip install -e ".[render]"' in capsys.readouterr().err
 
 
 def test_2d_mp4_where_ffmpeg_is_installed(run_dir, tmp_path):

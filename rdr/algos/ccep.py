@@ -15,16 +15,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from rdr.algos.base import ActorCritic, EnvSpec
+from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, one_of
 from rdr.nets import ActorEnsemble, CriticEnsemble
 
 EVAL_RULES = ("context0", "argmax_q")
@@ -39,7 +38,9 @@ class CCEPConfig(AlgoConfig):
     # false: the partners' phi_k are stop-gradded (every method's RDR term); true: the literal gradient of
     # sum_k L_k, which on CCEP's one shared network is exactly twice as strong (docs/fidelity.md).
     partner_gradient: bool = False
-    choices: ClassVar[dict[str, tuple[str, ...]]] = {"eval_rule": EVAL_RULES}
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        return {**super().checks(n_actors), "eval_rule": one_of(self.eval_rule, EVAL_RULES)}
 
 
 # Exploration styles, the value context k maximises from the twin estimates (q1, q2): context k takes
@@ -94,9 +95,7 @@ class CCEP(ActorCritic):
     min_actors = 2
     max_actors = None
 
-    def __init__(self, spec: EnvSpec, cfg: CCEPConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
+    def setup(self) -> None:
         self.head_sign = torch.tensor([[1.0], [-1.0]], device=self.device)  # Q2 = -head2 (reference)
         self.context = 0
 

@@ -23,16 +23,15 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from rdr.algos.base import ActorCritic, EnvSpec
+from rdr.algos.base import ActorCritic
 from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig
+from rdr.config import AlgoConfig, Check, at_least, one_of, positive
 from rdr.nets import CriticEnsemble, EnsembleMLP, adam
 
 VARIANTS = ("full", "no_disc")
@@ -53,7 +52,11 @@ class TEENConfig(AlgoConfig):
     # whose action its own critic values most, argmax_k Q_k1(s, pi_k(s)) (the spec's secondary metric);
     # argmax_mean_q: the member whose action all 2N critics value most on average (SUNRISE's UCB pick, lambda 0)
     eval_rule: str = "mean_action"
-    choices: ClassVar[dict[str, tuple[str, ...]]] = {"teen_variant": VARIANTS, "eval_rule": EVAL_RULES}
+
+    def checks(self, n_actors: int) -> dict[str, Check]:
+        return {**super().checks(n_actors), "teen_variant": one_of(self.teen_variant, VARIANTS),
+                "eval_rule": one_of(self.eval_rule, EVAL_RULES),
+                "alpha": at_least(self.alpha, 0), "disc_lr": positive(self.disc_lr)}
 
 
 class TEEN(ActorCritic):
@@ -64,12 +67,8 @@ class TEEN(ActorCritic):
     max_actors = None
     paired = True  # member k = actor k + its critics + minibatch k
 
-    def __init__(self, spec: EnvSpec, cfg: TEENConfig, n_actors: int, beta: float, device: torch.device,
-                 seed: int) -> None:
-        if cfg.teen_variant not in VARIANTS:
-            raise ValueError(f"algo.teen_variant={cfg.teen_variant!r}: choose one of {VARIANTS}")
-        super().__init__(spec, cfg, n_actors, beta, device, seed)
-        n = n_actors
+    def setup(self) -> None:
+        spec, cfg, n, device = self.spec, self.cfg, self.n_actors, self.device
         # A twin critic per member: critic h * N + k is head h of member k, trained on minibatch k. The
         # paired layout of the base builds one critic per member, so the critics are rebuilt here.
         self.n_critics = 2 * n
