@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.runs import Run, RunSet
+from rdr.wording import plural
 
 POLICIES = {
     "rule": "the method's evaluation rule",
@@ -90,7 +91,8 @@ def rescore(runset: RunSet, policy: str) -> RunSet:
     warnings = list(runset.warnings)
     if lost:
         warnings.append(
-            f"{len(lost)} completed runs lack the per-actor evaluations that --policy {policy} needs (written "
+            f"{plural(len(lost), 'completed run')} {'lacks' if len(lost) == 1 else 'lack'} the per-actor "
+            f"evaluations that --policy {policy} needs (written "
             f"before they were recorded, or with actor_eval_episodes=0) and are left out as {UNSCORED!r}, e.g. "
             f"{lost[0].path}"
         )

@@ -274,7 +274,8 @@ def test_rescoring_by_hand_ties_to_the_first_actor_and_a_gap_in_the_final_window
     assert rescore(runs, "actor_mean").runs[0].final_return == pytest.approx(2.0)
     assert rescore(runs, "rule").runs[0].final_return == pytest.approx(-5.0)
     gap = rescore(load_runs([tmp_path / "b"]), "best_critic")
-    assert gap.runs[0].status == UNSCORED and "lack the per-actor evaluations" in gap.warnings[-1]
+    assert gap.runs[0].status == UNSCORED
+    assert gap.warnings[-1].startswith("1 completed run lacks the per-actor evaluations")
 
 
 def test_the_mechanism_figure_shows_each_layers_overlap_baseline_against_rdr(tmp_path, capsys):
