@@ -18,6 +18,7 @@ import random
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Sequence
 from datetime import datetime, timezone
@@ -28,7 +29,7 @@ import torch
 from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf
 
-from rdr import checkpoint, devices, tracking
+from rdr import attempts, checkpoint, devices, tracking
 from rdr.config import Config, run_path
 from rdr.identity import identity_of
 from rdr.records import RunDirectory, provenance
@@ -104,9 +105,13 @@ def default_run_dir(cfg: Config) -> Path:
 
 
 def hydra_run_dir() -> Path | None:
+    """The directory Hydra made for this job; None outside a Hydra job (a HydraConfig left by compose() in
+    the same process has no output directory)."""
     from hydra.core.hydra_config import HydraConfig
 
-    return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else None
+    if not HydraConfig.initialized() or OmegaConf.is_missing(HydraConfig.get().runtime, "output_dir"):
+        return None
+    return Path(HydraConfig.get().runtime.output_dir)
 
 
 def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequence[RowSink] = ()) -> float:
@@ -136,7 +141,7 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
             found = None if config.retry == "restart" else checkpoint.find(directory, identity)
             directory.adopt_hydra_files()
             with devices.placed(device, config.jobs_per_gpu) as placed:
-                return _train_in(directory, config, n_actors, placed, identity, found, sinks)
+                return _train_in(directory, config, n_actors, placed, identity, stored, found, sinks)
     except CompactHydraException:  # busy, another experiment's files, a checkpoint that fails verification
         directory.discard_hydra_files()
         raise
@@ -197,16 +202,17 @@ def _resume(trainer: Trainer, directory: RunDirectory, found: checkpoint.Verifie
 
 
 def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict,
-              found: checkpoint.Verified | None, sinks: Sequence[RowSink] = ()) -> float:
+              stored: dict | None, found: checkpoint.Verified | None, sinks: Sequence[RowSink] = ()) -> float:
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     record = _record(cfg, n_actors, device, identity, found)
+    attempts.begin(record, stored, found.step if found is not None else 0)
     directory.write_result(record)
     trainer: Trainer | None = None
     with PreemptionGuard() as guard:
         try:
-            trainer = Trainer(cfg, n_actors, device, directory, sinks)
+            trainer = Trainer(cfg, n_actors, device, directory, [*sinks, attempts.Progress(directory, record)])
             _resume(trainer, directory, found)
             with tracking.open_trackers(cfg, directory.path, trainer.progress.step) as trackers:
                 trainer.sinks.append(trackers)
@@ -214,12 +220,12 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
                 trackers.summary({"final_return": trainer.final_return()})
         except Preempted as stop:
             record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
-            _write_final_record(directory, record)
+            _write_final_record(directory, record, trainer)
             print(f"{stop}: rerun the same command to resume {directory.path}")
             guard.pass_on(stop.signum)
         except StopRun as stop:
             record.update(status=stop.status, error=str(stop), steps=trainer.progress.step, finished_at=_now())
-            _write_final_record(directory, record)
+            _write_final_record(directory, record, trainer)
             if not cfg.keep_checkpoint:
                 directory.remove_checkpoint()  # a stopped run is not resumed; its replay buffer can be GBs
             raise
@@ -227,12 +233,12 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             status = "diverged" if isinstance(err, Diverged) else "failed"
             record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
                           steps=trainer.progress.step if trainer else 0, finished_at=_now())
-            _write_final_record(directory, record)
+            _write_final_record(directory, record, trainer)
             raise
     result = trainer.final_return()
     checkpoint.save(directory.agent_path, trainer.agent.state_dict())
-    record.update(status="completed", final_return=result, steps=trainer.progress.step,
-                  wall_time_s=trainer.wall_time, env_steps_per_s=trainer.steps_per_second, finished_at=_now())
+    record.update(status="completed", final_return=result, steps=trainer.progress.step, finished_at=_now())
+    attempts.close(record, trainer.wall_time)
     directory.write_result(record)
     if not cfg.keep_checkpoint:
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
@@ -241,8 +247,10 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
     return result
 
 
-def _write_final_record(directory: RunDirectory, record: dict) -> None:
+def _write_final_record(directory: RunDirectory, record: dict, trainer: Trainer | None) -> None:
     """Record how the run ended; if even that fails (disk full), say so without hiding the first error."""
+    started = trainer.started_at if trainer is not None else None  # None: the attempt ended before its loop began
+    attempts.close(record, None if started is None else time.perf_counter() - started)
     try:
         directory.write_result(record)
     except OSError as err:

@@ -19,6 +19,7 @@ from rdr.algos import REGISTRY
 from rdr.config import BudgetConfig, Config, actor_count
 from rdr.envs import make_env, validate_env
 from rdr.identity import flatten
+from rdr.wording import plural
 
 MAX_SEED = 2**32 - 1  # np.random.seed, which the loop calls with `seed`, takes [0, 2^32 - 1]
 
@@ -32,7 +33,9 @@ def _require(ok: bool, message: str) -> None:
         raise ConfigError(message)
 
 
-def resolve_device(requested: str) -> torch.device:
+def resolve_device(requested: str, here: bool = True) -> torch.device:
+    """The device a run asks for; `here=False` (a job that runs on another machine, e.g. a SLURM node) checks
+    only the spelling, since this machine's GPUs say nothing about the node's (auto: this machine's guess)."""
     if requested == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
@@ -40,12 +43,12 @@ def resolve_device(requested: str) -> torch.device:
     except RuntimeError:
         raise ConfigError(f"device={requested!r}: use auto, cpu, cuda or cuda:N") from None
     _require(device.type in ("cpu", "cuda"), f"device={requested!r}: use auto, cpu, cuda or cuda:N")
-    if device.type == "cuda":
+    if device.type == "cuda" and here:
         _require(torch.cuda.is_available(), f"device={requested!r}, but this torch build sees no CUDA device "
                  f"(torch {torch.__version__}); use device=cpu or device=auto")
         count = torch.cuda.device_count()
         _require(device.index is None or device.index < count,
-                 f"device={requested!r}, but only {count} CUDA device(s) are visible")
+                 f"device={requested!r}, but only {plural(count, 'CUDA device is', 'CUDA devices are')} visible")
     return device
 
 
@@ -125,8 +128,9 @@ def check_paths(cfg: Config) -> None:
                  "no '/' or '\\')")
 
 
-def validate(cfg: Config) -> tuple[int, torch.device]:
-    """Raise ConfigError on the first bad value; return the actor count and the device to use."""
+def validate(cfg: Config, device_here: bool = True) -> tuple[int, torch.device]:
+    """Raise ConfigError on the first bad value; return the actor count and the device to use (device_here=False:
+    the run trains on another machine, whose devices are checked there; see resolve_device)."""
     check_numbers(cfg)
     n_actors = actor_count(cfg.n_actors, cfg.algo.default_actors)
     check_paths(cfg)
@@ -156,7 +160,7 @@ def validate(cfg: Config) -> tuple[int, torch.device]:
              f"env.max_episode_steps={cfg.env.max_episode_steps}: must be >= 1 or null")
     problems = tracking.problems(cfg)
     _require(not problems, "; ".join(problems))
-    return n_actors, resolve_device(cfg.device)
+    return n_actors, resolve_device(cfg.device, device_here)
 
 
 def task_config(cfg: DictConfig) -> Config:
@@ -167,9 +171,9 @@ def task_config(cfg: DictConfig) -> Config:
     return OmegaConf.to_object(task)
 
 
-def check_composed(cfg: DictConfig) -> None:
+def check_composed(cfg: DictConfig, device_here: bool = True) -> None:
     """Validate a config as Hydra composes it for one job (the sweeper checks every job this way)."""
-    validate(task_config(cfg))
+    validate(task_config(cfg), device_here)
 
 
 class ValidateBeforeLaunch(Callback):
