@@ -90,10 +90,10 @@ def rescore(runset: RunSet, policy: str) -> RunSet:
     lost = [run for run in runs if run.status == UNSCORED]
     warnings = list(runset.warnings)
     if lost:
+        one = len(lost) == 1
         warnings.append(
-            f"{plural(len(lost), 'completed run')} {'lacks' if len(lost) == 1 else 'lack'} the per-actor "
-            f"evaluations that --policy {policy} needs (written "
-            f"before they were recorded, or with actor_eval_episodes=0) and are left out as {UNSCORED!r}, e.g. "
-            f"{lost[0].path}"
+            f"{plural(len(lost), 'completed run')} {'lacks' if one else 'lack'} the per-actor evaluations that "
+            f"--policy {policy} needs (written before they were recorded, or with actor_eval_episodes=0) and "
+            f"{'is' if one else 'are'} left out as {UNSCORED!r}, e.g. {lost[0].path}"
         )
     return replace(runset, runs=runs, warnings=warnings)
