@@ -13,6 +13,7 @@ LABELS = {
     "phi_cosine": "mean pairwise cosine of actor representations",
     "action_distance": "mean pairwise L2 distance of actions",
     "dead_frac": "fraction of dead representation units",
+    "unit_overlap": "share of the used representation units that more than one actor uses",
 }
 NUMBERED = {  # columns with one entry per episode or per actor, numbered from 0 in the file, from 1 here
     "return": "evaluation return of episode {}",

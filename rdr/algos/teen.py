@@ -12,7 +12,10 @@ TEEN has no public code and only its abstract is available; this is the spec's r
   ensemble (alpha = 0, no discriminator). The bonus is the mutual-information reward log D(k|s,a) - log p(k)
   without its constant log p(k) = -log N: a constant per step changes nothing but the value of living
   longer, and a positive one pays a member to stay out of a terminal goal (docs/fidelity.md, "TEEN");
-- evaluation: the mean action over the members (the ED2/SUNRISE convention; TEEN's own is unverified).
+  `log_n_offset=true` restores the constant (the spec's literal bonus), for the sensitivity of that choice;
+- evaluation (`eval_rule`): the mean action over the members (SUNRISE's evaluation, the default),
+  argmax_k Q_k1(s, pi_k(s)) per state, or argmax_k of the mean of all critics at pi_k(s) per state (SUNRISE's
+  UCB selection without its bonus); TEEN's own is unverified.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from rdr.config import AlgoConfig, Check, at_least, one_of, positive
 from rdr.nets import CriticEnsemble, EnsembleMLP, adam
 
 VARIANTS = ("full", "no_disc")
+EVAL_RULES = ("mean_action", "argmax_q", "argmax_mean_q")
 LOG_D_FLOOR = math.log(1e-3)  # log D is clipped here, so one confident "not k" cannot dominate the reward
 
 
@@ -41,9 +45,17 @@ class TEENConfig(AlgoConfig):
     teen_variant: str = "full"  # full: with the discriminator bonus; no_disc: the plain ensemble
     alpha: float = 0.05  # bonus weight; the spec's value for the navigation tasks (0.2 for locomotion)
     disc_lr: float = 1e-3
+    # true: the bonus is the mutual-information reward alpha (log D + log N), positive where D recognises the
+    # member; false: alpha log D <= 0 (docs/fidelity.md, "TEEN's bonus and termination")
+    log_n_offset: bool = False
+    # mean_action: the members' mean action (SUNRISE's evaluation; the spec's); argmax_q: at each state the member
+    # whose action its own critic values most, argmax_k Q_k1(s, pi_k(s)) (the spec's secondary metric);
+    # argmax_mean_q: the member whose action all 2N critics value most on average (SUNRISE's UCB pick, lambda 0)
+    eval_rule: str = "mean_action"
 
     def checks(self, n_actors: int) -> dict[str, Check]:
         return {**super().checks(n_actors), "teen_variant": one_of(self.teen_variant, VARIANTS),
+                "eval_rule": one_of(self.eval_rule, EVAL_RULES),
                 "alpha": at_least(self.alpha, 0), "disc_lr": positive(self.disc_lr)}
 
 
@@ -87,8 +99,16 @@ class TEEN(ActorCritic):
 
     def eval_act(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            actions, _ = self.actors(torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0))
-        return actions.mean(dim=0)[0].cpu().numpy()
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+            actions, _ = self.actors(obs_t)
+            if self.cfg.eval_rule == "mean_action":
+                return actions.mean(dim=0)[0].cpu().numpy()
+            if self.cfg.eval_rule == "argmax_q":
+                values = self.actor_values(obs_t)[:, 0]
+            else:  # every member's action under all 2N critics: [2N, N], averaged over the critics
+                values = self.critics(obs_t.expand(self.n_actors, -1), actions[:, 0]).mean(dim=0)
+            best = values.argmax()  # the first maximum: ties go to member 1
+        return actions[best, 0].cpu().numpy()
 
     # ----- critics ------------------------------------------------------------------------------------------
     def next_values(self, batch: Batch) -> Tensor:
@@ -114,7 +134,8 @@ class TEEN(ActorCritic):
         logits, _ = self.discriminator(torch.cat([obs, act], dim=-1).reshape(n * b, -1))
         log_d = F.log_softmax(logits[0].reshape(n, b, n), dim=-1)
         own = torch.arange(n, device=obs.device)
-        return log_d[own, :, own].clamp_min(LOG_D_FLOOR)
+        bonus = log_d[own, :, own].clamp_min(LOG_D_FLOOR)
+        return bonus + math.log(n) if self.cfg.log_n_offset else bonus
 
     # ----- the update ----------------------------------------------------------------------------------
     def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:
