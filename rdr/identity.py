@@ -26,11 +26,12 @@ from rdr.config import Config
 
 RUNTIME_KEYS = ("device", "threads", "progress", "run_root", "keep_checkpoint", "trajectory_starts",
                 "trajectory_every", "budget.checkpoint_every", "budget.log_every", "jobs_per_gpu", "retry",
-                "logger")
+                "logger", "actor_eval_episodes", "actor_eval_every")
 """Keys (dotted paths) that change how a run executes but not what it computes: two configs that differ only
 here are the same experiment, so a rerun with another device, thread count or checkpoint cadence resumes
 instead of being refused. Exact resume makes the checkpoint cadence invisible in the results; the log
-cadence changes only which rows train.csv holds (docs/fidelity.md, "runtime-only keys"). An identity an
+cadence changes only which rows train.csv holds, the actor-evaluation keys only which diagnostic columns of
+eval.csv are filled, on env instances of their own (docs/fidelity.md, "runtime-only keys"). An identity an
 older run stored may still hold keys made runtime-only since: every comparison leaves them out."""
 
 PATH_KEYS = ("algo", "env", "beta", "n_actors", "seed", "sweep")
@@ -44,16 +45,24 @@ adds one), an experiment is a grid of other overrides, a launcher changes how jo
 @dataclass(frozen=True)
 class AddedKey:
     """An identity key that runs recorded before it existed do not hold. An identity leaves it out while it has
-    `absent_means`, the value every such run had, so their identities stay what they were."""
+    `absent_means`, the value every such run had, so their identities stay what they were. With `per_algo`,
+    a key of some algorithms' configs only: `absent_means` maps each of those algorithms to its value."""
 
     absent_means: Any
     reason: str
+    per_algo: bool = False
 
 
 ADDED_LATER: dict[str, AddedKey] = {
     "compile": AddedKey(False, "every run recorded before compile=true existed ran eagerly"),
     "device_type": AddedKey("cpu", "every run recorded before the device type entered the identity ran on the "
                                    "CPU; CPU and CUDA draw different random streams, which GPU does not matter"),
+    "algo.eval_rule": AddedKey({"teen": "mean_action", "ccep": "context0"},
+                               "TEEN and CCEP evaluated by these rules before the rule became a choice", per_algo=True),
+    "algo.log_n_offset": AddedKey({"teen": False}, "TEEN's bonus lost its + log N on 2026-12-16, before the "
+                                                   "switch existed", per_algo=True),
+    "algo.partner_gradient": AddedKey({"ccep": False}, "CCEP's partners were stop-gradient before the literal "
+                                                       "reading became an option", per_algo=True),
 }
 """The rules for keys added to the identity later, by dotted key. A new identity key goes here with the value
 the runs recorded before it had; the analysis reads an absent key as that value."""
@@ -78,9 +87,16 @@ def is_runtime_key(dotted: str) -> bool:
     return any(dotted == key or dotted.startswith(f"{key}.") for key in RUNTIME_KEYS)
 
 
-def absent_means() -> dict[str, Any]:
-    """What an identity that lacks an ADDED_LATER key had for it."""
-    return {key: added.absent_means for key, added in ADDED_LATER.items()}
+def absent_means(algo: str | None = None) -> dict[str, Any]:
+    """What an identity (of algorithm `algo`: its per-algorithm keys too) that lacks an ADDED_LATER key had for
+    it."""
+    means = {}
+    for key, added in ADDED_LATER.items():
+        if not added.per_algo:
+            means[key] = added.absent_means
+        elif algo in added.absent_means:
+            means[key] = added.absent_means[algo]
+    return means
 
 
 def _pop(tree: dict, dotted: str) -> Any:
@@ -106,8 +122,8 @@ def comparable(identity: dict) -> dict:
     tree = copy.deepcopy(identity)
     for key in RUNTIME_KEYS:
         _pop(tree, key)
-    for key, added in ADDED_LATER.items():
-        if _get(tree, key, None) == added.absent_means:
+    for key, value in absent_means(_get(tree, "algo.name", None)).items():
+        if _get(tree, key, None) == value:
             _pop(tree, key)
     return tree
 

@@ -33,7 +33,9 @@ def test_the_identity_leaves_out_runtime_keys_and_added_keys_at_the_value_older_
     plain = identity_of(config(), 2)
     assert not {key for key in RUNTIME_KEYS if "." not in key} & set(plain)
     assert "checkpoint_every" not in plain["budget"] and "log_every" not in plain["budget"]
-    assert set(ADDED_LATER) == {"compile", "device_type"} and not set(ADDED_LATER) & set(plain)
+    assert set(ADDED_LATER) == {"compile", "device_type", "algo.eval_rule", "algo.log_n_offset",
+                                "algo.partner_gradient"}
+    assert not {"compile", "device_type"} & set(plain)
     assert plain["n_actors"] == 2
     changed = identity_of(config("compile=true"), 2, "cuda")
     assert changed == {**plain, "compile": True, "device_type": "cuda"}
