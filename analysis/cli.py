@@ -155,13 +155,14 @@ def _load(args: argparse.Namespace) -> RunSet:
         runset = rescoring.rescore(runset, args.policy)
         print(rescoring.policy_label(args.policy), file=sys.stderr)
     for line in runset.skipped:
-        print(f"skipped (unreadable): {line}", file=sys.stderr)
+        print(f"skipped (unreadable or damaged): {line}", file=sys.stderr)
     for line in runset.warnings:
         print(f"warning: {line}", file=sys.stderr)
     if not runset.runs:
         one = len(runset.skipped) == 1
         found = "the run directory" if one else f"all {len(runset.skipped)} run directories"
-        raise UsageError(f"{found} under {', '.join(map(str, args.runs))} {'is' if one else 'are'} unreadable")
+        raise UsageError(f"{found} under {', '.join(map(str, args.runs))} {'is' if one else 'are'} unreadable or "
+                         "damaged")
     return runset
 
 
