@@ -65,7 +65,7 @@ hydra:
   # the directory holds no other experiment, so a refused rerun never overwrites a record.
   output_subdir: .hydra_pending
   run:
-    dir: ${run_root}/${sweep}/${rdr_run_path:${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed},${hydra.job.override_dirname}}
+    dir: ${run_root}/${sweep}/${rdr_run_path:${budget.name},${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed},${hydra.job.override_dirname}}
   sweep:
     dir: ${run_root}/${sweep}
-    subdir: ${rdr_run_path:${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed},${hydra.job.override_dirname}}
+    subdir: ${rdr_run_path:${budget.name},${algo.name},${env.name},${beta},${n_actors},${algo.default_actors},${seed},${hydra.job.override_dirname}}

@@ -155,14 +155,17 @@ def actor_count(n_actors: int | None, default_actors: int) -> int:
     return default_actors if n_actors is None else n_actors
 
 
-def run_path(algo: str, env: str, beta: float, n_actors: int | None, default_actors: int, seed: int,
+def run_path(budget: str, algo: str, env: str, beta: float, n_actors: int | None, default_actors: int, seed: int,
              other_overrides: str = "") -> str:
-    """The run directory below the sweep, derived from the config so a rerun finds its own runs.
+    """The run directory below the sweep, derived from the config so a rerun finds its own runs:
+    `<budget>/<algo>/<env>/beta<beta>-n<actors>/[<other overrides>/]seed<seed>`.
 
-    `other_overrides` is Hydra's override_dirname of every other command-line override (for example
-    "algo.nu=0.2"): it becomes one more path segment, so a sweep over any key gives each value its own run."""
+    The budget comes first, so runs of one sweep at two budgets (the quick start's smoke and demo runs, a paper
+    grid and its short version) never meet, and each budget's runs are one folder to analyse. `other_overrides`
+    is Hydra's override_dirname of every other command-line override (for example "algo.nu=0.2"): it becomes one
+    more path segment, so a sweep over any key gives each value its own run."""
     extra = f"{other_overrides.replace('/', '-')}/" if other_overrides else ""
-    return f"{algo}/{env}/beta{beta}-n{actor_count(n_actors, default_actors)}/{extra}seed{seed}"
+    return f"{budget}/{algo}/{env}/beta{beta}-n{actor_count(n_actors, default_actors)}/{extra}seed{seed}"
 
 
 def cpu_count() -> int:

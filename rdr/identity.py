@@ -33,12 +33,13 @@ instead of being refused. Exact resume makes the checkpoint cadence invisible in
 cadence changes only which rows train.csv holds (docs/fidelity.md, "runtime-only keys"). An identity an
 older run stored may still hold keys made runtime-only since: every comparison leaves them out."""
 
-PATH_KEYS = ("algo", "env", "beta", "n_actors", "seed", "sweep")
-"""Overrides the run path spells already: runs/<sweep>/<algo>/<env>/beta<beta>-n<n_actors>/seed<seed>."""
+PATH_KEYS = ("budget", "algo", "env", "beta", "n_actors", "seed", "sweep")
+"""Overrides the run path spells already: runs/<sweep>/<budget>/<algo>/<env>/beta<beta>-n<n_actors>/seed<seed>
+(rdr.config.run_path). A budget's values are keys of their own: budget.total_steps=... adds a segment."""
 
-CHOICE_KEYS = ("budget", "experiment", "launcher")
-"""Config-group choices that add no segment: a budget's values are keys of their own (budget.total_steps=...
-adds one), an experiment is a grid of other overrides, a launcher changes how jobs run."""
+CHOICE_KEYS = ("experiment", "launcher")
+"""Config-group choices that add no segment: an experiment is a grid of other overrides, a launcher changes how
+jobs run."""
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ import torch
 from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf
 
-from rdr import checkpoint, devices, tracking
+from rdr import checkpoint, devices, migrate, tracking
 from rdr.config import Config, run_path
 from rdr.identity import identity_of
 from rdr.records import RunDirectory, provenance
@@ -99,7 +99,8 @@ def to_config(cfg: DictConfig | Config) -> Config:
 
 def default_run_dir(cfg: Config) -> Path:
     """Where Hydra would put this run (used when `run` is called without Hydra, e.g. from tests)."""
-    tail = run_path(cfg.algo.name, cfg.env.name, cfg.beta, cfg.n_actors, cfg.algo.default_actors, cfg.seed)
+    tail = run_path(cfg.budget.name, cfg.algo.name, cfg.env.name, cfg.beta, cfg.n_actors, cfg.algo.default_actors,
+                    cfg.seed)
     return Path(cfg.run_root) / cfg.sweep / tail
 
 
@@ -125,6 +126,7 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
     identity = identity_of(config, n_actors, device.type)
     try:
         with directory.lock():
+            migrate.move_old(directory, config, identity)  # a run of the layout before the budget segment
             stored = directory.check_identity(identity)  # result.json, read once
             skipped = skip_reason(stored, config.retry)
             if skipped:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from rdr import checkpoint
+from rdr import checkpoint, migrate
 from rdr.config import actor_count, cpu_count
 from rdr.identity import RunDirectoryConflict, identity_of
 from rdr.lifecycle import skip_reason
@@ -130,8 +130,11 @@ def plan_job(overrides: list[str], cfg: DictConfig) -> JobPlan:
     """The plan of one composed job (cfg includes its hydra node)."""
     config = task_config(cfg)
     n_actors = actor_count(config.n_actors, config.algo.default_actors)
-    directory = RunDirectory(job_dir(cfg))
-    state, step, detail = job_state(directory, identity_of(config, n_actors), config.retry)
+    directory, identity = RunDirectory(job_dir(cfg)), identity_of(config, n_actors)
+    old = migrate.find_old(directory, config, identity)
+    state, step, detail = job_state(old or directory, identity, config.retry)
+    if old is not None:
+        detail = "; ".join(filter(None, [f"now at {old.path}, which the launch moves here", detail]))
     rate = None
     if state in (NEW, RESUME):
         root = Path(config.run_root).absolute()

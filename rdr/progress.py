@@ -1,7 +1,7 @@
 """Live progress of a sweep: one line per finished job (count done/total, status, final return, wall time,
 run directory), and a closing count per status.
 
-    [3/12] completed  final return -0.284  wall 41s  runs/default/darc/nav2d_v1/beta0.001-n2/seed2
+    [3/12] completed  final return -0.284  wall 41s  runs/default/demo/darc/nav2d_v1/beta0.001-n2/seed2
 
 The platform's sweeper starts a ledger, `<sweep dir>/.progress.jsonl`, whose first line holds the number of
 jobs. `SweepProgress`, a Hydra callback (conf/config.yaml, hydra.callbacks), runs at the end of every job in

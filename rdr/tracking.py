@@ -50,7 +50,7 @@ class TrackedRun:
     """What a backend needs to know about the run it tracks."""
 
     path: Path  # the run directory
-    name: str  # its path below the sweep directory, e.g. darc/nav2d_v1/beta0.001-n2/seed0
+    name: str  # its path below the sweep directory, e.g. demo/darc/nav2d_v1/beta0.001-n2/seed0
     group: str  # the name without its last segment (the seed): the run's cell
     sweep: str
     run_root: Path

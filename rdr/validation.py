@@ -119,7 +119,8 @@ RETRY = {"diverged": "resume diverged runs from their last good checkpoint",
 
 def check_paths(cfg: Config) -> None:
     """Values that name a directory of the run path must name exactly one directory inside run_root."""
-    for key, value in (("sweep", cfg.sweep), ("env.name", cfg.env.name), ("algo.name", cfg.algo.name)):
+    for key, value in (("sweep", cfg.sweep), ("budget.name", cfg.budget.name), ("env.name", cfg.env.name),
+                       ("algo.name", cfg.algo.name)):
         _require(value not in ("", ".", "..") and not {"/", "\\", "\0"} & set(value),
                  f"{key}={value!r}: must be one directory name inside run_root (not empty, '.' or '..', "
                  "no '/' or '\\')")

@@ -287,7 +287,7 @@ def test_refused_launches_leave_nothing_behind(tmp_path):
     escape = launch("sweep=../escape", "run_root=runs")
     assert escape.returncode == 1 and "sweep='../escape': must be one directory name" in escape.stderr
     assert "Traceback" not in escape.stderr and not list(tmp_path.iterdir())  # no runs/, no escape/
-    run = tmp_path / "runs" / "default" / "darc" / "nav2d_v1" / "beta0.001-n2" / "seed0"
+    run = tmp_path / "runs" / "default" / "demo" / "darc" / "nav2d_v1" / "beta0.001-n2" / "seed0"
     run.mkdir(parents=True)
     with open(run / ".lock", "a") as held:
         fcntl.flock(held, fcntl.LOCK_EX)

@@ -87,7 +87,7 @@ def test_sweep_runs_every_job_into_its_own_directory_and_a_rerun_skips_them(tmp_
     assert {r["status"] for r in records} == {"completed"}
     assert {(r["env"], r["beta"], r["seed"]) for r in records} == {
         (e, b, s) for e in ("nav2d_v1", "nav2d_v2") for b in (0.0, 0.001) for s in (0, 1)}
-    run = tmp_path / "default" / "darc" / "nav2d_v2" / "beta0.001-n2" / SMALL_SEGMENT / "seed1"
+    run = tmp_path / "default" / "smoke" / "darc" / "nav2d_v2" / "beta0.001-n2" / SMALL_SEGMENT / "seed1"
     assert (run / ".hydra" / "overrides.yaml").exists() and (run / "eval.csv").exists()
     assert not (run / ".hydra_pending").exists()
     assert [f"[{k}/8] completed" in done.stdout for k in range(1, 9)] == [True] * 8  # live progress lines
@@ -147,7 +147,7 @@ def test_sweeping_the_checkpoint_cadence_runs_one_experiment_in_one_directory(tm
                   "progress=false", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
     (result,) = tmp_path.rglob("result.json")
-    assert result.parent == tmp_path / "default" / "darc" / "nav2d_v1" / "beta0.001-n2" / SMALL_SEGMENT / "seed0"
+    assert result.parent == tmp_path / "default/smoke/darc/nav2d_v1/beta0.001-n2" / SMALL_SEGMENT / "seed0"
     assert done.stdout.count("skipped:") == 1  # the second job is the same experiment, already completed
     assert "[2/2] skipped" in done.stdout
 
@@ -166,7 +166,7 @@ def test_sweeping_any_other_key_gives_each_value_its_own_directory(tmp_path):
     done = launch("-m", "algo.nu=0.1,0.3", "budget=smoke", "budget.total_steps=200", f"run_root={tmp_path}",
                   "progress=false", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
-    base = tmp_path / "default" / "darc" / "nav2d_v1" / "beta0.001-n2"
+    base = tmp_path / "default" / "smoke" / "darc" / "nav2d_v1" / "beta0.001-n2"
     assert sorted(p.name for p in base.iterdir()) == ["algo.nu=0.1,budget.total_steps=200",
                                                      "algo.nu=0.3,budget.total_steps=200"]
 

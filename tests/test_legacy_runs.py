@@ -1,6 +1,8 @@
 """Run directories written by the code of 19c62a4 (tests/data/legacy_runs) are still found, recognised as the
 same experiments, and computed again bit for bit: a change of how identities, run paths or the run's lifecycle
-are organised must not move any of them."""
+are organised must not lose any of them. Since run paths name the budget (issue 21: runs/<sweep>/<budget>/...),
+the launch moves each from its old path to the new one (rdr/migrate.py), which `moved` spells; nothing else
+about them may change."""
 
 import csv
 import json
@@ -19,6 +21,13 @@ COMMAND = ["-m", "device=cpu", "budget=smoke", "algo.hidden=[8]", "algo.batch_si
            "trajectory_starts=0", "progress=false", "sweep=legacy", f"hydra.sweeper.grids={GRID}"]
 
 
+def moved(relative: Path) -> Path:
+    """The run path of today's code for a path of the old layout below the run root: the budget (smoke) follows
+    the sweep (legacy)."""
+    sweep, *rest = relative.parts
+    return Path(sweep, "smoke", *rest)
+
+
 def sweep(run_root: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run([sys.executable, str(ROOT / "launch.py"), *COMMAND, f"run_root={run_root}"], cwd=ROOT,
@@ -27,8 +36,8 @@ def sweep(run_root: Path) -> subprocess.CompletedProcess:
     return done
 
 
-def results(run_root: Path) -> dict[str, dict]:
-    return {str(p.parent.relative_to(run_root)): json.loads(p.read_text()) for p in run_root.rglob("result.json")}
+def results(run_root: Path) -> dict[Path, dict]:
+    return {p.parent.relative_to(run_root): json.loads(p.read_text()) for p in run_root.rglob("result.json")}
 
 
 def eval_returns(run_dir: Path) -> list[tuple[str, str]]:
@@ -41,24 +50,26 @@ def files(root: Path) -> dict[Path, bytes]:
     """Every file of the run directories below root but what a launch always touches (Hydra's job log, the run's
     lock file); the sweep's own files (its progress ledger, multirun.yaml) lie above them."""
     runs = [p.parent for p in root.rglob("result.json")]
-    return {p: p.read_bytes() for run in runs for p in run.rglob("*")
+    return {p.relative_to(root): p.read_bytes() for run in runs for p in run.rglob("*")
             if p.is_file() and p.name not in ("launch.log", ".lock")}
 
 
-def test_runs_of_the_old_code_are_found_and_skipped(tmp_path):
+def test_runs_of_the_old_code_are_found_moved_and_skipped(tmp_path):
     shutil.copytree(LEGACY, tmp_path, dirs_exist_ok=True)
     before = files(tmp_path)
     done = sweep(tmp_path)
-    assert done.stdout.count("skipped:") == 9, done.stdout
-    assert files(tmp_path) == before  # nothing written, moved or removed
+    assert done.stdout.count("skipped:") == 9 and done.stdout.count("moved ") == 9, done.stdout
+    assert files(tmp_path) == {moved(p): content for p, content in before.items()}  # moved, nothing else changed
+    assert sorted(p.name for p in (tmp_path / "legacy").iterdir()) == [".progress.jsonl", "multirun.yaml", "smoke"]
 
 
 def test_the_same_configs_give_the_old_codes_results_bit_for_bit(tmp_path):
     sweep(tmp_path)
     old, new = results(LEGACY), results(tmp_path)
-    assert sorted(new) == sorted(old)  # the same run paths
+    assert sorted(new) == sorted(map(moved, old))  # the same run paths, with the budget
     for path, stored in old.items():
-        assert new[path]["status"] == "completed"
-        assert new[path]["final_return"] == stored["final_return"], path
-        assert new[path]["identity"] == stored["identity"], path
-        assert eval_returns(tmp_path / path) == eval_returns(LEGACY / path), path
+        now = new[moved(path)]
+        assert now["status"] == "completed"
+        assert now["final_return"] == stored["final_return"], path
+        assert now["identity"] == stored["identity"], path
+        assert eval_returns(tmp_path / moved(path)) == eval_returns(LEGACY / path), path

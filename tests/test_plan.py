@@ -32,7 +32,7 @@ def job(root: Path, seed: int | str) -> list[str]:
 
 
 def run_dir(root: Path, seed: int) -> Path:
-    return root / "plan" / "td3" / "nav2d_v1" / "beta0.0-n1" / SEGMENT / f"seed{seed}"
+    return root / "plan" / "smoke" / "td3" / "nav2d_v1" / "beta0.0-n1" / SEGMENT / f"seed{seed}"
 
 
 def compose_job(*overrides: str):
@@ -112,7 +112,7 @@ def test_dry_run_of_a_sweep_reports_each_job_and_creates_nothing(sweep_dir):
 def test_jobs_without_completed_runs_are_priced_from_the_reference_table(tmp_path):
     cfg = compose_job("algo=darc", "threads=1", f"run_root={tmp_path}")
     priced = plan.plan_job(["algo=darc"], cfg)
-    assert priced.state == "new" and priced.run_dir == (tmp_path / "default/darc/nav2d_v1/beta0.001-n2/seed0")
+    assert priced.state == "new" and priced.run_dir == (tmp_path / "default/demo/darc/nav2d_v1/beta0.001-n2/seed0")
     assert priced.rate.source == "reference: darc, 1 thread"
     assert priced.cpu_hours == pytest.approx(10_000 / 23.2 / 3600)  # demo budget at docs/performance.md's rate
     five = rates.reference_rate("gd3", 5, None)

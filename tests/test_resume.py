@@ -36,7 +36,7 @@ def run_dir(run_root: Path) -> Path:
     """The run's directory: the overrides in RUN other than the task and runtime-only keys become one segment."""
     runtime = ("env", "budget", "threads", "progress", "budget.checkpoint_every")
     extra = ",".join(sorted(o for o in RUN if o.split("=")[0] not in runtime))
-    return run_root / "default" / "darc" / "nav2d_v2" / "beta0.001-n2" / extra / "seed0"
+    return run_root / "default" / "smoke" / "darc" / "nav2d_v2" / "beta0.001-n2" / extra / "seed0"
 
 
 def wait_for_checkpoint(path: Path, proc: subprocess.Popen, timeout: float = 300) -> None:

@@ -96,7 +96,7 @@ def test_a_trials_runs_are_the_directories_launch_py_would_use():
     plan = studies.Plan("st", (parse_param("algo.nu=float:0.05:0.2"),), ("algo=darc", "run_root=/r"),
                         envs=("nav2d_v1",), seeds=(3, 4), references=None)
     runs = [studies.compose_run(o) for o in plan.run_overrides({"beta": "0.01", "algo.nu": "0.1"})]
-    assert [str(d) for _, d in runs] == [f"/r/st/darc/nav2d_v1/beta0.01-n2/algo.nu=0.1/seed{s}" for s in (3, 4)]
+    assert [str(d) for _, d in runs] == [f"/r/st/demo/darc/nav2d_v1/beta0.01-n2/algo.nu=0.1/seed{s}" for s in (3, 4)]
     assert [cfg.algo.nu for cfg, _ in runs] == [0.1, 0.1] and [cfg.sweep for cfg, _ in runs] == ["st", "st"]
 
 
