@@ -48,4 +48,9 @@ def train(config_path: str = PACKAGED_CONFIGS) -> None:
     if dry_run_without_multirun(sys.argv[1:]):
         sys.exit("hydra.sweeper.dry_run=true plans a sweep: add -m (e.g. rdr-train -m ... hydra.sweeper.dry_run=true)")
     hydra_compat.allow_lazy_help()
-    hydra.main(version_base="1.3", config_path=config_path, config_name="config")(task)()
+    try:
+        hydra.main(version_base="1.3", config_path=config_path, config_name="config")(task)()
+    except KeyboardInterrupt as err:  # a run that handled it said where it stopped and how to resume
+        if not isinstance(err, rdr.lifecycle.RunInterrupted):
+            print("\ninterrupted (Ctrl-C)", file=sys.stderr)
+        sys.exit(130)

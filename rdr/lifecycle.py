@@ -5,15 +5,18 @@ whether to skip, resume or refuse, place the run on its device, and record in re
 the tests. How a run ends, and the status result.json records:
 
     completed    the loop reached the budget; agent.pt holds the trained networks
-    interrupted  a preemption signal (PreemptionGuard): a checkpoint was saved, rerunning the command resumes
+    interrupted  a preemption signal or Ctrl-C (PreemptionGuard): a checkpoint was saved at the step it arrived,
+                 and rerunning the command resumes; or a second Ctrl-C stopped the run at once, and the rerun
+                 resumes from its last checkpoint
     StopRun's    a row sink ended the run early with a status of its own (the tuner's pruner: "pruned")
     diverged     the loop raised Diverged (a loss or a parameter became NaN or infinite)
-    failed       anything else, Ctrl-C included
+    failed       anything else
 """
 
 from __future__ import annotations
 
 import math
+import os
 import random
 import signal
 import sys
@@ -46,20 +49,30 @@ class StopRun(Exception):
         self.status = status
 
 
+def signal_name(signum: int) -> str:
+    return "Ctrl-C (SIGINT)" if signum == signal.SIGINT else signal.Signals(signum).name
+
+
 class Preempted(BaseException):
-    """A preemption signal arrived; a checkpoint was saved at `step`."""
+    """A preemption signal or Ctrl-C arrived; a checkpoint was saved at `step`."""
 
     def __init__(self, signum: int, step: int) -> None:
-        super().__init__(f"{signal.Signals(signum).name} at step {step}; checkpoint saved")
+        super().__init__(f"{signal_name(signum)} at step {step}; checkpoint saved")
         self.signum, self.step = signum, step
 
 
-class PreemptionGuard:
-    """Turns SIGTERM, SIGUSR1 and SIGUSR2 (SLURM's preemption and time-limit warnings; submitit uses USR2)
-    into a flag that `check`, called by the loop after each step, acts on: the checkpoint is taken between
-    two steps."""
+class RunInterrupted(KeyboardInterrupt):
+    """A Ctrl-C that a run has handled: its state is recorded and the way to resume printed, so whoever catches it
+    (rdr.cli, the tuner) only ends the process, without a traceback or a second message."""
 
-    SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
+
+class PreemptionGuard:
+    """Turns SIGTERM, SIGUSR1 and SIGUSR2 (SLURM's preemption and time-limit warnings; submitit uses USR2) and
+    SIGINT (Ctrl-C) into a flag that `check`, called by the loop after each step, acts on: the checkpoint is
+    taken between two steps. A second Ctrl-C before then stops the run at once (KeyboardInterrupt). SIGINT is
+    left alone where it is ignored (a job started in the background with `&` or nohup)."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2, signal.SIGINT)
 
     def __init__(self) -> None:
         self.signal: int | None = None
@@ -68,11 +81,18 @@ class PreemptionGuard:
     def __enter__(self) -> PreemptionGuard:
         if threading.current_thread() is threading.main_thread():  # handlers can only be set there
             for signum in self.SIGNALS:
-                self.previous[signum] = signal.signal(signum, self._note)
+                if signal.getsignal(signum) is not signal.SIG_IGN:
+                    self.previous[signum] = signal.signal(signum, self._note)
         return self
 
     def _note(self, signum: int, frame: object) -> None:
-        self.signal = signum
+        if signum == signal.SIGINT and self.signal is not None:
+            raise KeyboardInterrupt  # the second Ctrl-C: stop now, without the checkpoint
+        if self.signal is None:
+            self.signal = signum
+        if signum == signal.SIGINT:  # os.write: a print here could re-enter the progress bar's write to stderr
+            os.write(2, b"\nCtrl-C: the run saves a checkpoint at this step and stops (Ctrl-C again stops it at once, "
+                        b"and it resumes from its last checkpoint)\n")
 
     def __exit__(self, *exc: object) -> None:
         for signum, handler in self.previous.items():
@@ -85,9 +105,12 @@ class PreemptionGuard:
             raise Preempted(self.signal, trainer.progress.step)
 
     def pass_on(self, signum: int) -> None:
-        """After the checkpoint: hand the signal to whoever handled it before (submitit requeues the job),
-        or end the process the way the signal would have."""
+        """After the checkpoint: hand the signal to whoever handled it before (submitit requeues the job; Python's
+        own Ctrl-C handler becomes RunInterrupted, which stops a sweep too), or end the process the way the signal
+        would have."""
         handler = self.previous.get(signum)
+        if handler is signal.default_int_handler:
+            raise RunInterrupted
         if callable(handler):
             handler(signum, None)
         raise SystemExit(128 + signum)
@@ -219,13 +242,22 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             _write_final_record(directory, record)
             print(f"{stop}: rerun the same command to resume {directory.path}")
             guard.pass_on(stop.signum)
+        except KeyboardInterrupt:  # a second Ctrl-C (or one no guard caught): no checkpoint at this step
+            step = trainer.progress.step if trainer else 0
+            last = _checkpoint_step(directory)
+            record.update(status="interrupted", steps=step, finished_at=_now(),
+                          error=f"stopped at once by Ctrl-C at step {step}; the last checkpoint is step {last}")
+            _write_final_record(directory, record)
+            print(f"stopped at once at step {step} by a second Ctrl-C: rerun the same command to resume "
+                  f"{directory.path} from its last checkpoint (step {last})")
+            raise RunInterrupted from None
         except StopRun as stop:
             record.update(status=stop.status, error=str(stop), steps=trainer.progress.step, finished_at=_now())
             _write_final_record(directory, record)
             if not cfg.keep_checkpoint:
                 directory.remove_checkpoint()  # a stopped run is not resumed; its replay buffer can be GBs
             raise
-        except BaseException as err:  # KeyboardInterrupt included: the record must say the run did not finish
+        except BaseException as err:  # SystemExit included: the record must say the run did not finish
             status = "diverged" if isinstance(err, Diverged) else "failed"
             record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
                           steps=trainer.progress.step if trainer else 0, finished_at=_now())
@@ -240,7 +272,19 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
     print(f"final return {result:.3f}  ({cfg.algo.name} on {cfg.env.name}, beta={cfg.beta}, "
           f"{plural(n_actors, 'actor')}, seed {cfg.seed})\nrun directory: {directory.path}")
+    if guard.signal is not None:  # it came after the last step: the run is complete, and the process still stops
+        guard.pass_on(guard.signal)
     return result
+
+
+def _checkpoint_step(directory: RunDirectory) -> int:
+    """The step the newest checkpoint on disk resumes from (0 without one); read, not verified."""
+    for path in (directory.checkpoint_path, directory.previous_checkpoint_path):
+        try:
+            return checkpoint.peek_step(path)
+        except (OSError, ValueError, checkpoint.Damaged):
+            continue
+    return 0
 
 
 def _write_final_record(directory: RunDirectory, record: dict) -> None:

@@ -28,8 +28,10 @@ RUN = ["env=nav2d_v2", "env.max_episode_steps=80", "budget=smoke", "budget.total
 
 
 def launch(run_root: Path, *extra: str) -> subprocess.Popen:
+    # SIGINT as a terminal's foreground job has it, even where this process was started with it ignored
     return subprocess.Popen([sys.executable, str(ROOT / "launch.py"), *RUN, f"run_root={run_root}", *extra],
-                            cwd=run_root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=run_root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def run_dir(run_root: Path) -> Path:
@@ -76,19 +78,59 @@ def test_sigkill_after_a_checkpoint_then_rerun_equals_the_uninterrupted_run(unin
     assert not (run_dir(tmp_path) / "checkpoint.pt").exists() and (run_dir(tmp_path) / "agent.pt").exists()
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGUSR1])
-def test_preemption_signal_checkpoints_then_exits_and_the_rerun_resumes(uninterrupted, tmp_path, signum):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_preemption_signal_or_ctrl_c_checkpoints_at_its_step_then_exits_and_the_rerun_resumes(uninterrupted, tmp_path,
+                                                                                               signum):
     proc = launch(tmp_path)
     wait_for_checkpoint(run_dir(tmp_path) / "checkpoint.pt", proc)
     proc.send_signal(signum)
     out, err = proc.communicate(timeout=300)
-    assert proc.returncode != 0
+    assert proc.returncode == 128 + signum and "Traceback" not in out + err, err[-2000:]
     record = json.loads((run_dir(tmp_path) / "result.json").read_text())
     assert record["status"] == "interrupted" and signal.Signals(signum).name in record["error"]
+    step = record["steps"]  # the step the signal arrived at: the checkpoint is taken there, not at the last cadence
+    assert checkpoint.peek_step(run_dir(tmp_path) / "checkpoint.pt") == step
+    assert f"at step {step}; checkpoint saved: rerun the same command to resume {run_dir(tmp_path)}" in out
     resumed = launch(tmp_path)
     out, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err[-2000:]
     pd.testing.assert_frame_equal(read_eval(uninterrupted), read_eval(run_dir(tmp_path)))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2, signal.SIGINT])
+def test_every_preemption_signal_and_ctrl_c_waits_for_the_step_to_end(signum, monkeypatch):
+    """The signals the subprocess test above does not send take the same path: a flag the loop acts on."""
+    before = signal.getsignal(signum)
+    with lifecycle.PreemptionGuard() as guard:
+        os.kill(os.getpid(), signum)
+        assert guard.signal == signum  # noted, nothing raised: the checkpoint waits for the end of the step
+    assert signal.getsignal(signum) == before
+
+
+def test_a_second_ctrl_c_stops_the_run_at_once_and_records_it_interrupted(tiny, tmp_path, monkeypatch, capsys):
+    original = train.Trainer.log_eval
+
+    def two_ctrl_c(self, *args):  # both arrive during the evaluation at step 200, before the step ends
+        original(self, *args)
+        if self.progress.step == 200:
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(train.Trainer, "log_eval", two_ctrl_c)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+    try:
+        with pytest.raises(lifecycle.RunInterrupted):
+            lifecycle.run(lifecycle.to_config(tiny("keep_checkpoint=true")), tmp_path)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the guard put it back
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    record = json.loads((tmp_path / "result.json").read_text())
+    assert record["status"] == "interrupted" and record["steps"] == 200
+    assert record["error"] == "stopped at once by Ctrl-C at step 200; the last checkpoint is step 100"
+    out = capsys.readouterr().out
+    assert f"stopped at once at step 200 by a second Ctrl-C: rerun the same command to resume {tmp_path} " \
+           "from its last checkpoint (step 100)" in out
+    assert checkpoint.peek_step(tmp_path / "checkpoint.pt") == 100  # the second Ctrl-C came before the save
 
 
 def test_incremental_checkpoints_write_only_the_changed_replay_chunks(tiny, tmp_path, monkeypatch):

@@ -62,7 +62,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     from rdr.tune import command  # imports optuna
 
-    return command.run(args)
+    try:
+        return command.run(args)
+    except KeyboardInterrupt:  # the trial's run saved a checkpoint at this step (or said why not)
+        print("\ninterrupted (Ctrl-C): rerun the same command to resume the study and its interrupted trial",
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
