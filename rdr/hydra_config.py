@@ -10,9 +10,10 @@ from __future__ import annotations
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
+from rdr import hydra_overrides
 from rdr.algos import REGISTRY
 from rdr.confhelp import config_groups_help
-from rdr.config import BudgetConfig, Config, EnvConfig, cpu_count, default_threads, run_path
+from rdr.config import BudgetConfig, Config, cpu_count, default_threads, run_path
 from rdr.devices import local_jobs
 from rdr.identity import unsegmented_keys
 
@@ -21,10 +22,13 @@ def register() -> None:
     """Call once before Hydra composes (rdr/cli.py does, at import)."""
     cs = ConfigStore.instance()
     cs.store(name="schema", node=Config)
+    # In a group of their own, which no listing shows and no algo= or budget= choice reaches: conf/algo/NAME.yaml
+    # names /schemas/algo/NAME@_here_ in its defaults, a budget /schemas/budget@_here_. The env node is typed by
+    # Config itself.
     for name, agent_cls in REGISTRY.items():
-        cs.store(group="algo", name=f"{name}_schema", node=agent_cls.config_class)
-    cs.store(group="env", name="env_schema", node=EnvConfig)
-    cs.store(group="budget", name="budget_schema", node=BudgetConfig)
+        cs.store(group="schemas/algo", name=name, node=agent_cls.config_class)
+    cs.store(group="schemas", name="budget", node=BudgetConfig)
+    hydra_overrides.install()  # a misspelt key is refused with the closest known keys, not Hydra's "use +KEY"
     OmegaConf.register_new_resolver("rdr_run_path", run_path, replace=True)
     OmegaConf.register_new_resolver("rdr_unsegmented_keys", unsegmented_keys, replace=True)
     OmegaConf.register_new_resolver("rdr_cpu_count", cpu_count, replace=True)

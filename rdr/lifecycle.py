@@ -36,7 +36,7 @@ from rdr.config import Config, run_path
 from rdr.identity import identity_of
 from rdr.records import RunDirectory, provenance
 from rdr.train import Diverged, RowSink, Trainer
-from rdr.validation import ConfigError, validate
+from rdr.validation import ConfigError, task_config, validate
 from rdr.wording import plural
 
 
@@ -117,7 +117,9 @@ class PreemptionGuard:
 
 
 def to_config(cfg: DictConfig | Config) -> Config:
-    return cfg if isinstance(cfg, Config) else OmegaConf.to_object(cfg)
+    """The typed config of a run; a composed one is checked on the way (rdr.validation.task_config: unknown keys,
+    values that do not resolve)."""
+    return cfg if isinstance(cfg, Config) else task_config(cfg)
 
 
 def default_run_dir(cfg: Config) -> Path:
@@ -137,8 +139,8 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
     """Validate, then train (or resume from a verified checkpoint, or skip a completed or diverged run) in the
     run directory; the final return (NaN for a skipped diverged run). `sinks` receive every logged row (see
     RowSink). A refused launch changes nothing in the directory and leaves no .hydra_pending/ behind."""
-    config = to_config(cfg)
     try:
+        config = to_config(cfg)
         n_actors, device = validate(config)
     except ConfigError:
         made_by_hydra = None if run_dir else hydra_run_dir()

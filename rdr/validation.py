@@ -7,18 +7,27 @@ import dataclasses
 import functools
 import json
 import math
+import re
 from typing import Any
 
 import torch
 from hydra.errors import CompactHydraException
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf.basecontainer import BaseContainer
+from omegaconf.errors import (
+    InterpolationKeyError,
+    MissingMandatoryValue,
+    OmegaConfBaseException,
+    UnsupportedInterpolationType,
+)
 
 from rdr import tracking
 from rdr.algos import REGISTRY
 from rdr.config import BudgetConfig, Config, actor_count
 from rdr.envs import make_env, validate_env
 from rdr.identity import flatten
+from rdr.wording import did_you_mean
 
 MAX_SEED = 2**32 - 1  # np.random.seed, which the loop calls with `seed`, takes [0, 2^32 - 1]
 
@@ -155,17 +164,121 @@ def validate(cfg: Config) -> tuple[int, torch.device]:
     return n_actors, resolve_device(cfg.device)
 
 
+@dataclasses.dataclass
+class Keys:
+    """The keys of a composed config, dotted: the values its schema has (not the nodes that hold others), those it
+    lacks (added with + or ++), and the free-form entries (dict-typed keys such as env.kwargs, whose entries what
+    reads them checks)."""
+
+    known: list[str] = dataclasses.field(default_factory=list)
+    unknown: list[str] = dataclasses.field(default_factory=list)
+    free: list[str] = dataclasses.field(default_factory=list)
+
+
+def keys_of(node: DictConfig, prefix: str = "", keys: Keys | None = None) -> Keys:
+    """Every key below `node`, sorted by whether the structured schema has it; nothing is resolved."""
+    keys = keys if keys is not None else Keys()
+    schema = OmegaConf.get_type(node)
+    fields = {f.name for f in dataclasses.fields(schema)} if dataclasses.is_dataclass(schema) else None
+    for key in node:
+        name = f"{prefix}{key}"
+        if fields is not None and key not in fields:
+            keys.unknown.append(name)
+            continue
+        child = node._get_node(key)
+        holds_keys = isinstance(child, DictConfig) and not child._is_missing() and not child._is_none()
+        if holds_keys and dataclasses.is_dataclass(OmegaConf.get_type(child)):
+            keys_of(child, f"{name}.", keys)
+            continue
+        keys.known.append(name)
+        if holds_keys:
+            keys.free.append(name)
+    return keys
+
+
+def unknown_key(name: str, value: Any, keys: Keys) -> str:
+    """The refusal of a key the schema lacks, with the closest known keys. Under a free-form entry (env.kwargs)
+    the fix is the + that adds an entry; anywhere else + adds nothing a run would read."""
+    parent = name.rpartition(".")[0]
+    if parent in keys.free:
+        return (f"{name}={value}: {parent} has no entry {name.rpartition('.')[2]} yet; add one with +{name}={value} "
+                "(what reads it checks the name: a task its options)")
+    free = " and ".join(sorted(keys.free)) or "no key"
+    return (f"{name}={value}: no such key{did_you_mean(name, keys.known)}\n  (keys are checked against the schema "
+            f"with or without + or ++; only {free} {'takes' if len(keys.free) == 1 else 'take'} new entries, each "
+            "checked where it is read: a task checks its options)")
+
+
+def check_keys(cfg: DictConfig) -> None:
+    """Every key of a composed config (without its hydra node) is one its schema has (+ and ++ let Hydra add any
+    key; a run would ignore it, and a misspelt key would silently be a run without it)."""
+    keys = keys_of(cfg)
+    if keys.unknown:
+        raise ConfigError("\n".join(unknown_key(name, OmegaConf.select(cfg, name, throw_on_resolution_failure=False),
+                                                 keys) for name in keys.unknown))
+
+
+def raw_value(cfg: DictConfig, dotted: str) -> Any:
+    """A key's value as written, interpolations unresolved (None where the key cannot be found)."""
+    node: Any = cfg
+    for part in dotted.split("."):
+        node = node._get_node(part) if isinstance(node, DictConfig) else None
+        if node is None:
+            return None
+    return node._value()
+
+
+def unresolvable(err: OmegaConfBaseException, cfg: DictConfig) -> ConfigError:
+    """The refusal of a value that does not resolve (an interpolation that fails, a value left ???, a resolved value
+    of the wrong type), naming the key, what went wrong and the fix."""
+    key, text = err.full_key or "", str(err.msg if hasattr(err, "msg") else err).splitlines()[0]
+    if isinstance(err, MissingMandatoryValue) or "missing value" in text.lower():
+        return ConfigError(f"{key}: has no value (???); give it one on the command line, {key}=VALUE")
+    written = f"{key}={raw_value(cfg, key)!r}" if key else "a value"
+    if found := re.search(r"Environment variable '([^']+)' not found", text):
+        name = found.group(1)
+        return ConfigError(f"{written}: the environment variable {name} is not set; set it, or give a default: "
+                           f"${{oc.env:{name},DEFAULT}}")
+    if isinstance(err, UnsupportedInterpolationType) and (found := re.search(r"type (\S+)", text)):
+        name = found.group(1)
+        # OmegaConf's registry (no public listing), less the platform's own, which conf/config.yaml uses
+        known = [r for r in BaseContainer._resolvers if not r.startswith("rdr_")]
+        return ConfigError(f"{written}: no resolver is named {name}{did_you_mean(name, known)} (resolvers: "
+                           f"{', '.join(sorted(known))})")
+    if "Recursive interpolation" in text:
+        return ConfigError(f"{written}: the value refers to itself (directly or through other keys); give the value "
+                           "itself")
+    if isinstance(err, InterpolationKeyError) and (found := re.search(r"key '([^']+)'", text)):
+        name = found.group(1)
+        return ConfigError(f"{written}: it refers to {name}, which is no key of the config"
+                           f"{did_you_mean(name, keys_of(cfg).known)}")
+    return ConfigError(f"{written}: {text}")
+
+
 def task_config(cfg: DictConfig) -> Config:
-    """The run's config from a config as Hydra composes it for one job (without its hydra node)."""
+    """The run's config from a config as Hydra composes it for one job (without its hydra node), after checking
+    that every key is the schema's and that every value resolves (ConfigError otherwise)."""
     task = cfg.copy()
     with open_dict(task):
         task.pop("hydra", None)
-    return OmegaConf.to_object(task)
+    check_keys(task)
+    try:
+        return OmegaConf.to_object(task)
+    except OmegaConfBaseException as err:
+        raise unresolvable(err, task) from None
 
 
 def check_composed(cfg: DictConfig) -> None:
     """Validate a config as Hydra composes it for one job (the sweeper checks every job this way)."""
     validate(task_config(cfg))
+
+
+def check_resolves(cfg: DictConfig, key: str) -> None:
+    """A key of the hydra node (the run or sweep directory) resolves; Hydra would fail on it with a traceback."""
+    try:
+        OmegaConf.select(cfg, key)
+    except OmegaConfBaseException as err:
+        raise unresolvable(err, cfg) from None
 
 
 class ValidateBeforeLaunch(Callback):
@@ -175,6 +288,7 @@ class ValidateBeforeLaunch(Callback):
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         try:
             check_composed(config)
+            check_resolves(config, "hydra.run.dir")
         except ConfigError as err:
             # Hydra turns an exception in a callback into a warning and goes on to create the directory, so the
             # refusal ends the process as Hydra ends it on a config error: the message on stderr, exit status 1.

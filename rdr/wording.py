@@ -1,9 +1,11 @@
-"""How the commands word what they print: a count with its noun in the right number, and a command's name as
-the user typed it (the console script or `python -m MODULE`)."""
+"""How the commands word what they print: a count with its noun in the right number, a command's name as the
+user typed it (the console script or `python -m MODULE`), and the known names closest to a misspelt one."""
 
 from __future__ import annotations
 
+import difflib
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -16,3 +18,20 @@ def command_name(module: str, script: str) -> str:
     """`script` (e.g. rdr-render) when the process is that console script, else `python -m module`: usage lines
     and hints name the command the user typed."""
     return script if Path(sys.argv[0]).name == script else f"python -m {module}"
+
+
+def closest(name: str, known: Iterable[str], n: int = 3) -> list[str]:
+    """The known names most like `name` (difflib), best first: by the whole dotted name, then by its last part,
+    so that `nuu` finds `algo.nu` and `algo.nuu` finds it too."""
+    known = sorted(set(known))
+    found = difflib.get_close_matches(name, known, n=n, cutoff=0.6)
+    leaf = name.rsplit(".", 1)[-1]
+    by_leaf = {k.rsplit(".", 1)[-1]: k for k in known}
+    found += [by_leaf[m] for m in difflib.get_close_matches(leaf, list(by_leaf), n=n, cutoff=0.6)]
+    return list(dict.fromkeys(found))[:n]
+
+
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """`; did you mean beta?` (or `beta or n_actors?`), or "" where nothing is close."""
+    found = closest(name, known)
+    return f"; did you mean {' or '.join(found)}?" if found else ""

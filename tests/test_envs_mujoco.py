@@ -224,7 +224,7 @@ def test_make_env_seeding_is_deterministic(env_id):
 def test_locomotion_tasks_take_no_task_mode_but_their_own_options():
     with pytest.raises(ValueError, match=r"task_mode='fixed' is not allowed for Hopper-v5, which has one"):
         make_env("Hopper-v5", 0, task_mode="fixed")
-    with pytest.raises(ValueError, match=r"goal=\(1, 1\) is not an option of Hopper-v5; allowed: .*xml_file"):
+    with pytest.raises(ValueError, match=r"goal=\(1, 1\) is not an option of Hopper-v5 \(its options: .*xml_file"):
         validate_env("Hopper-v5", None, {"goal": (1, 1)})
     validate_env("Hopper-v5", None, {"ctrl_cost_weight": 0.0})  # a Hopper-v5 option passes
     with pytest.raises(ValueError, match=r"obs_include_rel_goal='yes' is not allowed; choose one of \[False"):

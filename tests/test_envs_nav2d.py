@@ -201,7 +201,7 @@ def test_make_env_seeding_is_deterministic():
     [
         (V1, "sometimes", {}, r"task_mode='sometimes' is not allowed; choose one of \['fixed', 'per_seed'"),
         (V2, None, {"layout": "maze"}, r"layout='maze' is not allowed; choose one of \['irl_cs', 'default'"),
-        (V1, None, {"speed": 2}, r"speed=2 is not an option of RDR/Nav2D-v1; allowed: \['goal', 'start', 'task_seed'"),
+        (V1, None, {"speed": 2}, r"speed=2 is not an option of RDR/Nav2D-v1 \(its options: goal, start, task_seed"),
         ("RDR/Nav2D-v9", None, {}, r"unknown env id 'RDR/Nav2D-v9'; the paper's tasks are \[.*RDR/Nav2D-v1"),
     ],
 )

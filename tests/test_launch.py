@@ -99,18 +99,39 @@ def test_sweep_runs_every_job_into_its_own_directory_and_a_rerun_skips_them(tmp_
 def test_a_run_directory_of_another_config_is_refused_by_launch(tmp_path):
     common = [f"run_root={tmp_path}", "progress=false", *SMALL]
     assert launch("budget=smoke", *common, cwd=tmp_path).returncode == 0
+    first = tmp_path / "default" / "smoke" / "darc" / "nav2d_v1" / "beta0.001-n2" / SMALL_SEGMENT / "seed0"
     before = sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*") if p.is_file())
-    # The budget is not part of the run path: the same directory, another experiment.
     other = launch("budget=smoke", "budget.total_steps=400", *common, cwd=tmp_path)
     assert other.returncode == 0  # another override: its own directory
-    refused = launch("budget=demo", *common, cwd=tmp_path)
+    # An explicit run directory that holds another configuration's run
+    refused = launch("budget=smoke", "budget.total_steps=400", f"hydra.run.dir='{first}'", *common, cwd=tmp_path)
     assert refused.returncode != 0
     assert "already holds a run of another configuration" in refused.stderr
-    assert "budget.name: stored 'smoke', requested 'demo'" in refused.stderr
+    assert "budget.total_steps: stored 300, requested 400" in refused.stderr
     after = sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*") if p.is_file()
                    if "total_steps" not in str(p))
     assert [(p, t) for p, t in after if not p.name.endswith(".log")] == [
         (p, t) for p, t in before if not p.name.endswith(".log")]
+
+
+def test_the_quick_start_in_the_readmes_order_meets_no_refusal(tmp_path):
+    """README: `python launch.py budget=smoke`, the default run (`python launch.py`, demo budget), the help page's
+    sweep `-m algo=darc,cal beta=0,0.001 seed=0,1,2` (here at the smoke budget, seed 0: its job darc, beta=0.001,
+    seed 0 is the first run's), then the 5-seed sweep `-m algo=darc,cal beta=0.01,0.001,0.0001 seed=0,1,2,3,4`.
+    The demo-budget commands are dry runs (10k steps a run): each of their jobs must be new, none a conflict."""
+    common = [*SMALL, "progress=false"]
+    smoke = launch("budget=smoke", *common, cwd=tmp_path)
+    assert smoke.returncode == 0, smoke.stderr[-3000:]
+    card = launch("-m", "algo=darc,cal", "beta=0,0.001", "seed=0", "budget=smoke", *common, cwd=tmp_path)
+    assert card.returncode == 0 and "sweep finished: 4 jobs, 3 completed, 1 skipped" in card.stdout, card.stderr
+    five = launch("-m", "algo=darc,cal", "beta=0.01,0.001,0.0001", "seed=0,1,2,3,4", *common,
+                  "hydra.sweeper.dry_run=true", cwd=tmp_path)
+    assert five.returncode == 0, five.stderr[-3000:]
+    assert "totals:\n  new: 30 jobs" in five.stdout and "conflict" not in five.stdout
+    default = tmp_path / "runs" / "default" / "demo" / "darc" / "nav2d_v1" / "beta0.001-n2" / SMALL_SEGMENT / "seed0"
+    assert any(line.split()[:1] == ["new"] and str(default) in line for line in five.stdout.splitlines())
+    assert len(list((tmp_path / "runs" / "default" / "smoke").rglob("result.json"))) == 4
+    assert not (tmp_path / "runs" / "default" / "demo").exists()
 
 
 def test_darc_with_rdr_learns_2dnav_v1(tmp_path):

@@ -69,9 +69,11 @@ class UnionSweeper(BasicSweeper):
 
     def sweep(self, arguments: list[str]):
         from rdr import progress
+        from rdr.validation import check_resolves
 
         self._jobs = self.expand(arguments)
         configs = self.check_jobs(self._jobs)
+        check_resolves(self.config, "hydra.sweep.dir")
         if self.dry_run:
             self.print_plan(configs)
             return []

@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium.envs.registration import load_env_creator
 
 from rdr.envs.tasks import TASK_MODES, check_choices
+from rdr.wording import did_you_mean
 
 __all__ = [
     "DEFAULT_HORIZON",
@@ -85,7 +86,8 @@ def validate_env(env_id: str, task_mode: str | None = None, kwargs: Mapping[str,
         options = sorted(accepted - {"task_mode"})
         for key, value in kwargs.items():
             if key not in options:
-                raise ValueError(f"{key}={value!r} is not an option of {env_id}; allowed: {options}")
+                raise ValueError(f"{key}={value!r} is not an option of {env_id}{did_you_mean(key, options)} "
+                                 f"(its options: {', '.join(options)})")
     check_choices(getattr(creator, "CHOICES", {}), {**kwargs, "task_mode": task_mode})
 
 

@@ -27,7 +27,7 @@ import rdr.hydra_config
 from rdr import lifecycle
 from rdr.tune.score import normalised_return
 from rdr.tune.space import Param, SpecError
-from rdr.validation import ConfigError, validate
+from rdr.validation import ConfigError, task_config, validate
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
 STORAGE_FILE = "study.db"
@@ -85,6 +85,7 @@ def compose_run(overrides: Sequence[str]) -> tuple[DictConfig, Path]:
     (conf/config.yaml's hydra.run.dir; compose fills hydra.job.override_dirname as a launch does)."""
     with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=list(overrides), return_hydra_config=True)
+    task_config(cfg)  # a key or value the run path is made of fails here, named, not as the path's
     run_dir = Path(OmegaConf.select(cfg, "hydra.run.dir"))
     with open_dict(cfg):
         del cfg["hydra"]
