@@ -1,14 +1,17 @@
 """The config groups section of `--help` (hydra.help.template in conf/config.yaml): every option of the groups
-a user picks from, with the first comment line of its yaml as its description. The `*_schema` entries
-(structured configs, not files) and the internal algo_env group are not listed."""
+a user picks from, with the first comment line of its yaml as its description. The structured configs (group
+schemas/, not files) and the internal algo_env group are not listed."""
 
 from __future__ import annotations
 
 import importlib.resources
 import re
 import textwrap
-from importlib.resources.abc import Traversable
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # importlib.resources.abc is Python 3.11's; 3.10 has the same class in importlib.abc
+    from importlib.resources.abc import Traversable
 
 # (group, what its options are), in the order --help lists them; a group without a folder is left out.
 GROUPS = (("algo", "algorithms"), ("env", "tasks"), ("budget", "budgets"), ("experiment", "experiments"),

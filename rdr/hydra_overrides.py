@@ -15,7 +15,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, open_dict
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
-from rdr.validation import keys_of, unknown_key
+from rdr.validation import keys_of, unknown_keys
 
 
 def install() -> None:
@@ -37,7 +37,7 @@ def install() -> None:
             task = cfg.copy()
             with open_dict(task):
                 task.pop("hydra", None)
-            raise ConfigCompositionException(unknown_key(override.key_or_group, override.value(), keys_of(task))) \
+            raise ConfigCompositionException(unknown_keys([(override.key_or_group, override.value())], keys_of(task))) \
                 from None
 
     apply_naming_closest_keys.names_closest_keys = True

@@ -130,9 +130,14 @@ def default_run_dir(cfg: Config) -> Path:
 
 
 def hydra_run_dir() -> Path | None:
+    """The directory Hydra made for this job; None outside a Hydra job, including where an earlier composition in
+    this process (the compose API) left Hydra's config without an output directory."""
     from hydra.core.hydra_config import HydraConfig
 
-    return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else None
+    if not HydraConfig.initialized():
+        return None
+    runtime = HydraConfig.get().runtime
+    return None if OmegaConf.is_missing(runtime, "output_dir") else Path(runtime.output_dir)
 
 
 def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequence[RowSink] = ()) -> float:

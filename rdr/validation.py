@@ -196,17 +196,25 @@ def keys_of(node: DictConfig, prefix: str = "", keys: Keys | None = None) -> Key
     return keys
 
 
-def unknown_key(name: str, value: Any, keys: Keys) -> str:
-    """The refusal of a key the schema lacks, with the closest known keys. Under a free-form entry (env.kwargs)
-    the fix is the + that adds an entry; anywhere else + adds nothing a run would read."""
-    parent = name.rpartition(".")[0]
-    if parent in keys.free:
-        return (f"{name}={value}: {parent} has no entry {name.rpartition('.')[2]} yet; add one with +{name}={value} "
-                "(what reads it checks the name: a task its options)")
-    free = " and ".join(sorted(keys.free)) or "no key"
-    return (f"{name}={value}: no such key{did_you_mean(name, keys.known)}\n  (keys are checked against the schema "
-            f"with or without + or ++; only {free} {'takes' if len(keys.free) == 1 else 'take'} new entries, each "
-            "checked where it is read: a task checks its options)")
+def unknown_keys(found: list[tuple[str, Any]], keys: Keys) -> str:
+    """The refusal of keys the schema lacks (name, value), each with the closest known keys, then once what + is
+    for. Under a free-form key (env.kwargs) the fix is the + that adds an entry; anywhere else + adds nothing a run
+    would read."""
+    lines, misspelt = [], False
+    for name, value in found:
+        parent, _, leaf = name.rpartition(".")
+        if parent in keys.free:
+            lines.append(f"{name}={value}: {parent} has no entry {leaf} yet; add one with +{name}={value} (what reads "
+                         "it checks the name: a task its options)")
+        else:
+            lines.append(f"{name}={value}: no such key{did_you_mean(name, keys.known)}")
+            misspelt = True
+    if misspelt:
+        free = " and ".join(sorted(keys.free)) or "no key"
+        lines.append(f"  (keys are checked against the schema with or without + or ++; only {free} "
+                     f"{'takes' if len(keys.free) == 1 else 'take'} new entries, each checked where it is read: a "
+                     "task checks its options)")
+    return "\n".join(lines)
 
 
 def check_keys(cfg: DictConfig) -> None:
@@ -214,8 +222,8 @@ def check_keys(cfg: DictConfig) -> None:
     key; a run would ignore it, and a misspelt key would silently be a run without it)."""
     keys = keys_of(cfg)
     if keys.unknown:
-        raise ConfigError("\n".join(unknown_key(name, OmegaConf.select(cfg, name, throw_on_resolution_failure=False),
-                                                 keys) for name in keys.unknown))
+        raise ConfigError(unknown_keys([(name, OmegaConf.select(cfg, name, throw_on_resolution_failure=False))
+                                        for name in keys.unknown], keys))
 
 
 def raw_value(cfg: DictConfig, dotted: str) -> Any:

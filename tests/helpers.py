@@ -25,8 +25,14 @@ from rdr.config import AlgoConfig, Config
 from rdr.nets import EnsembleMLP
 from rdr.validation import ConfigError, validate
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser as tomli (the test extra installs it there)
+    import tomli as tomllib
+
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 rdr.hydra_config.register()
 
 # A run small enough for unit tests of the loop: 300 steps, short episodes, small networks; on the CPU, so the

@@ -10,8 +10,7 @@ from functools import partial
 
 import py314_argparse
 import pytest
-import tomllib
-from helpers import ROOT
+from helpers import PYPROJECT, ROOT
 from packaging.requirements import Requirement
 
 from analysis import cli as analysis_cli
@@ -89,7 +88,7 @@ def test_every_help_string_survives_python_314s_check_and_formatting(monkeypatch
 
 # ----- missing extras -------------------------------------------------------------------------------------------
 def test_the_extras_table_matches_pyproject():
-    optional = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    optional = PYPROJECT["project"]["optional-dependencies"]
     for module, (package, extra) in extras.EXTRAS.items():
         assert package in {Requirement(r).name for r in optional[extra]}, (module, extra)
 

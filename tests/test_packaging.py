@@ -11,14 +11,12 @@ from importlib import import_module, metadata
 
 import py314_argparse
 import pytest
-import tomllib
-from helpers import CONF, ROOT
+from helpers import CONF, PYPROJECT, ROOT
 from packaging.requirements import Requirement
 
 from rdr import cli, hydra_compat
 from rdr.confhelp import GROUPS, description
 
-PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 SOURCES = ["rdr", "analysis", "hydra_plugins", "launch.py"]
 
 

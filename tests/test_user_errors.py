@@ -10,8 +10,12 @@ import subprocess
 import sys
 
 import pytest
-from helpers import ROOT, compose_config
+from helpers import CONF, ROOT, compose_config
+from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+from hydra.errors import ConfigCompositionException
 
+from rdr import lifecycle
 from rdr.validation import ConfigError, task_config, validate
 from rdr.wording import closest
 
@@ -22,14 +26,15 @@ TUNE = ["--study", "s", "--trials", "1", "--beta", "1e-4:1e-1", "budget=smoke"]
 
 CASES = [  # (entry point, arguments, what the message must say)
     ("launch", ["bta=0.1"], "bta=0.1: no such key; did you mean beta"),
-    ("launch", ["+bta=0.1"], "bta=0.1: no such key; did you mean beta"),
+    ("launch", ["+bta=0.1", "++algo.nuu=0.2"], "algo.nuu=0.2: no such key; did you mean algo.nu or algo.tau or "
+     "algo.name?\nbta=0.1: no such key; did you mean beta or algo.tau?\n  (keys are checked against the schema with or "
+     "without + or ++; only env.kwargs takes new entries, each checked where it is read: a task checks its options)"),
     ("launch", ["algo=darc_schema"], "Could not find 'algo/darc_schema'"),
     ("launch", [f"seed={UNSET}", EXPLICIT], "the environment variable RDR_TEST_UNSET_VARIABLE is not set; set it, "
                                             "or give a default: ${oc.env:RDR_TEST_UNSET_VARIABLE,DEFAULT}"),
     ("launch", ["beta=${nosuch:1}"], "beta='${nosuch:1}': no resolver is named nosuch"),
     ("launch", ["sweep=${sweep}", EXPLICIT], "sweep='${sweep}': the value refers to itself"),
     ("launch", [f"hydra.run.dir={UNSET}"], f"hydra.run.dir='{UNSET}': the environment variable RDR_TEST_UNSET"),
-    ("launch", ["-m", "++algo.nuu=0.2", "seed=0,1", DRY], "algo.nuu=0.2: no such key; did you mean algo.nu"),
     ("launch", ["-m", "beta=0,${nosuch:1}", DRY], "beta='${nosuch:1}': no resolver is named nosuch"),
     ("tune", [*TUNE, f"seed={UNSET}"], "the environment variable RDR_TEST_UNSET_VARIABLE is not set"),
     ("analysis", ["table", "1", "nothing"], "no run directories (directories holding result.json) under: nothing"),
@@ -57,6 +62,9 @@ def test_entries_of_a_free_form_key_are_legal_and_checked_where_they_are_read():
     validate(run)  # 2DNav-v1 takes a goal
     with pytest.raises(ConfigError, match=r"speed=2 is not an option of RDR/Nav2D-v1 \(its options: goal, start"):
         validate(task_config(compose_config("+env.kwargs.speed=2", "budget=smoke")))
+    with pytest.raises(ConfigCompositionException, match=r"env.kwargs has no entry goal yet; add one with "
+                                                         r"\+env.kwargs.goal=\[0.1, 0.1\]"):
+        compose_config("env.kwargs.goal=[0.1,0.1]")  # without +: Hydra's refusal, with the fix
     serda = task_config(compose_config("algo=serda", "+algo.base_params.nu=0.2", "budget=smoke"))
     assert serda.algo.base_params == {"nu": 0.2}  # SER-DA's base DARC has nu
     validate(serda)
@@ -86,3 +94,16 @@ def test_closest_finds_a_key_by_its_whole_name_or_its_last_part():
     assert closest("nu", known) == ["algo.nu"]  # by its last part
     assert closest("total_step", known) == ["budget.total_steps"]
     assert closest("zzz", known) == []
+
+
+def test_a_refusal_names_the_key_after_a_composition_left_hydras_config_without_an_output_dir(tmp_path):
+    """As in a pytest-xdist worker after another test composed with the compose API (Hydra's runtime.output_dir
+    is ??? there): the refusal, not a MissingMandatoryValue from looking up the directory Hydra made."""
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        HydraConfig.instance().set_config(compose("config", return_hydra_config=True))
+    try:
+        with pytest.raises(ConfigError, match="sweep='../x': must be one directory name"):
+            lifecycle.run(compose_config("sweep=../x", f"run_root={tmp_path}"))
+    finally:
+        HydraConfig.instance().cfg = None
+    assert not list(tmp_path.iterdir())
