@@ -119,8 +119,11 @@ class Verified:
 
 
 def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()  # read in 1 MiB blocks (hashlib.file_digest is Python 3.11's)
     with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def encode(header: dict, state: dict[str, Any]) -> bytes:
