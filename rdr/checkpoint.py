@@ -34,6 +34,7 @@ from hydra.errors import CompactHydraException
 from rdr.buffer import ReplayBuffer
 from rdr.identity import RunDirectoryConflict, comparable, conflict, identity_sha256
 from rdr.records import RunDirectory, RunRecordUnreadable, atomic_write_bytes, fsync_directory
+from rdr.wording import plural
 
 MAGIC = b"RDR-CHECKPOINT 2 sha256="
 FORMAT = 2
@@ -73,7 +74,7 @@ def _own_state(states: list[torch.Tensor], device: torch.device) -> torch.Tensor
     index = torch.cuda.current_device() if device.index is None else device.index
     if index < len(states):
         return states[index]
-    warnings.warn(f"the checkpoint holds {len(states)} CUDA RNG state(s), none for cuda:{index}: the CUDA "
+    warnings.warn(f"the checkpoint holds {plural(len(states), 'CUDA RNG state')}, none for cuda:{index}: the CUDA "
                   f"random stream continues from the seed, so the resumed run is not exact", stacklevel=3)
     return None
 

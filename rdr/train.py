@@ -97,6 +97,7 @@ class Trainer:
         self.diversity_states: torch.Tensor | None = None
         self.obs, _ = self.env.reset(seed=cfg.seed)
         self.last_eval = math.nan
+        self.started_at: float | None = None  # perf_counter() when train() began
 
     # ----- checkpointing ----------------------------------------------------------------------------
     def state(self) -> dict:
@@ -140,6 +141,7 @@ class Trainer:
         """Train to the budget; `after_step(self)` runs between two steps (the lifecycle's preemption check)."""
         b, p = self.budget, self.progress
         start_time, start_step = time.perf_counter(), p.step
+        self.started_at = start_time  # an interrupted attempt's wall time is measured from here too
         bar = tqdm(total=b.total_steps, initial=p.step, disable=not self.cfg.progress, unit="step",
                    dynamic_ncols=True, mininterval=1.0, desc=f"{self.cfg.algo.name} {self.cfg.env.name}")
         while p.step < b.total_steps:

@@ -1,8 +1,8 @@
 """Run directories written by the code of 19c62a4 (tests/data/legacy_runs) are still found, recognised as the
 same experiments, and computed again bit for bit: a change of how identities, run paths or the run's lifecycle
 are organised must not lose any of them. Since run paths name the budget (issue 21: runs/<sweep>/<budget>/...),
-the launch moves each from its old path to the new one (rdr/migrate.py), which `moved` spells; nothing else
-about them may change."""
+a sweep finds each finished one at its old path and launches none of them; a launch of one moves it from its old
+path to the new one (rdr/migrate.py), which `moved` spells; nothing else about them may change."""
 
 import csv
 import json
@@ -54,13 +54,20 @@ def files(root: Path) -> dict[Path, bytes]:
             if p.is_file() and p.name not in ("launch.log", ".lock")}
 
 
-def test_runs_of_the_old_code_are_found_moved_and_skipped(tmp_path):
+def test_runs_of_the_old_code_are_found_skipped_and_moved_by_their_launch(tmp_path):
     shutil.copytree(LEGACY, tmp_path, dirs_exist_ok=True)
     before = files(tmp_path)
     done = sweep(tmp_path)
-    assert done.stdout.count("skipped:") == 9 and done.stdout.count("moved ") == 9, done.stdout
-    assert files(tmp_path) == {moved(p): content for p, content in before.items()}  # moved, nothing else changed
-    assert sorted(p.name for p in (tmp_path / "legacy").iterdir()) == [".progress.jsonl", "multirun.yaml", "smoke"]
+    assert "not launched: 9 jobs already finished (9 completed)" in done.stdout, done.stdout  # by the sweeper
+    assert done.stdout.count("(the layout without the budget), which stays there") == 9, done.stdout
+    assert files(tmp_path) == before  # nothing written, moved or removed
+    # A launch of one of them (a single run here) moves it to today's path, then skips it
+    single = [arg for arg in COMMAND if arg != "-m" and not arg.startswith("hydra.sweeper.grids")]
+    darc = subprocess.run([sys.executable, str(ROOT / "launch.py"), *single, f"run_root={tmp_path}"], cwd=ROOT,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=600)
+    assert darc.returncode == 0 and "moved " in darc.stdout and "skipped:" in darc.stdout, darc.stdout + darc.stderr
+    old = Path("legacy", "darc", "nav2d_v1", "beta0.001-n2", "algo.batch_size=8,algo.hidden=[8]", "seed0")
+    assert files(tmp_path) == {moved(p) if old in p.parents else p: c for p, c in before.items()}
 
 
 def test_the_same_configs_give_the_old_codes_results_bit_for_bit(tmp_path):
