@@ -193,3 +193,11 @@ def test_ci_runs_the_readmes_test_command_after_installing_the_renderer():
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert command in ci and ci.index(command) > ci.index("apt-get update -qq && apt-get install -y -qq libosmesa6 "
                                                           ">/dev/null")
+
+
+def test_ci_also_runs_the_oldest_python_that_requires_python_admits_after_the_readmes_command():
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    readme_command = next(i for i, line in enumerate(ci) if line.startswith("pip install") and "pytest" in line)
+    (others,) = [i for i, line in enumerate(ci) if line.startswith("bash .ci/pythons")]
+    oldest = PYPROJECT["project"]["requires-python"].removeprefix(">=")
+    assert others > readme_command and ci[others].split()[2:] == [oldest, "3.13"]
