@@ -20,8 +20,6 @@ from rdr.identity import absent_means, flatten, is_runtime_key
 NOT_CELL_KEYS = ("seed", "sweep")
 """seed: the replicate a cell averages over; sweep: names the directory, not what the run computes."""
 
-ABSENT_MEANS: dict[str, Any] = absent_means()
-"""What a key's absence means (rdr.identity.ADDED_LATER): compile=False, device_type="cpu"."""
 
 ALIASES = {"algo": "algo.name", "env": "env.name"}
 """Short names accepted by --by (result.json's own top-level names)."""
@@ -64,9 +62,9 @@ def _hashable(value: Any) -> Any:
 
 def cell_identity(identity: Mapping[str, Any]) -> dict[str, Any]:
     """The flattened identity that decides the cell: NOT_CELL_KEYS and runtime-only keys (which older runs may
-    store) removed, ABSENT_MEANS filled."""
+    store) removed, the absent keys filled as rdr.identity.ADDED_LATER says for its algorithm."""
     cell = {k: v for k, v in identity.items() if k not in NOT_CELL_KEYS and not is_runtime_key(k)}
-    return {**ABSENT_MEANS, **cell}
+    return {**absent_means(identity.get("algo.name")), **cell}
 
 
 def cell_of(run: HasIdentity) -> tuple[tuple[str, Any], ...]:
@@ -82,7 +80,7 @@ def value_of(run: HasIdentity, key: str) -> Any:
         return run.status
     if key in run.identity:
         return run.identity[key]
-    return ABSENT_MEANS.get(key, ABSENT)
+    return absent_means(run.identity.get("algo.name")).get(key, ABSENT)
 
 
 _FIRST = ("algo.name", "env.name", "beta", "n_actors")
@@ -101,7 +99,8 @@ def varying_keys(runs: Sequence[HasIdentity]) -> list[str]:
 
 
 def known_keys(runs: Sequence[HasIdentity]) -> list[str]:
-    return _ordered({k for r in runs for k in r.identity}) + list(EXTRA_KEYS)
+    keys = {k for r in runs for k in (*r.identity, *absent_means(r.identity.get("algo.name")))}
+    return _ordered(keys) + list(EXTRA_KEYS)
 
 
 def check_keys(runs: Sequence[HasIdentity], keys: Sequence[str], option: str = "--by") -> None:

@@ -147,6 +147,8 @@ class Config:
     keep_checkpoint: bool = False  # keep checkpoint.pt and the replay buffer after the run completes
     trajectory_starts: int = 3  # perturbed starts recorded besides the task's own start (rdr/trajectories.py)
     trajectory_every: int | None = None  # also record at every evaluation that is a multiple; null = final only
+    actor_eval_episodes: int | None = None  # each actor alone, per evaluation: null = budget.eval_episodes; 0 = off
+    actor_eval_every: int | None = None  # steps: score the actors at evaluations that are multiples; null = every one
     retry: str | None = None  # diverged: resume diverged runs; restart: unfinished runs from step 0 (reliability.md)
     logger: LoggerConfig = field(default_factory=LoggerConfig)  # tracking backends besides the CSV files
 

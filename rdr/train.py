@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from rdr import checkpoint, devices
+from rdr.actor_eval import ActorScorer
 from rdr.algos import Agent
 from rdr.buffer import ReplayBuffer
 from rdr.build import env_spec, make_agent, make_run_env
@@ -84,9 +85,10 @@ class Trainer:
         self.cfg, self.budget, self.run_dir, self.device = cfg, cfg.budget, run_dir, device
         self.sinks = list(sinks)
         self.env = make_run_env(cfg, cfg.seed)
-        self.eval_env = make_run_env(cfg, cfg.seed + 100)
+        self.eval_env = self.make_eval_env()
         spec = env_spec(self.env)
         self.agent = make_agent(cfg, spec, n_actors, device)
+        self.actor_scorer = self.make_actor_scorer(n_actors)
         self.identity = identity_of(cfg, n_actors, device.type)
         if cfg.compile:
             self.agent.compile()
@@ -98,6 +100,19 @@ class Trainer:
         self.obs, _ = self.env.reset(seed=cfg.seed)
         self.last_eval = math.nan
         self.started_at: float | None = None  # perf_counter() when train() began
+
+    def make_eval_env(self) -> gym.Env:
+        """An env as the evaluation's: the task and settings of the run, seeded seed + 100."""
+        return make_run_env(self.cfg, self.cfg.seed + 100)
+
+    def make_actor_scorer(self, n_actors: int) -> ActorScorer | None:
+        """Each actor scored alone at evaluations (rdr/actor_eval.py); None for one actor, or when turned off."""
+        cfg, b = self.cfg, self.budget
+        episodes = b.eval_episodes if cfg.actor_eval_episodes is None else cfg.actor_eval_episodes
+        if n_actors < 2 or episodes == 0:
+            return None
+        return ActorScorer(self.make_eval_env, n_actors, episodes, cfg.actor_eval_every, cfg.seed + 100,
+                           final_after=b.total_steps - b.final_window)
 
     # ----- checkpointing ----------------------------------------------------------------------------
     def state(self) -> dict:
@@ -207,6 +222,8 @@ class Trainer:
         row.update({f"return_{i}": r for i, r in enumerate(returns)})
         row.update(wall_time_s=elapsed, env_steps_per_s=steps_per_second)
         row.update(self.diversity())
+        if self.actor_scorer is not None:
+            row.update(self.actor_scorer.columns(self.agent, step, self.diversity_states.to(self.agent.device)))
         self.emit("eval", row)
 
     def emit(self, kind: str, row: dict[str, float]) -> None:
@@ -223,10 +240,7 @@ class Trainer:
         final = step + self.budget.eval_every > self.budget.total_steps  # the last evaluation of the run
         if not supported(self.cfg.env.id) or (not final and not (every and step % every == 0)):
             return
-        def make_eval_env() -> gym.Env:
-            return make_run_env(self.cfg, self.cfg.seed + 100)
-
-        data = record_trajectories(self.agent, make_eval_env, self.cfg.trajectory_starts, self.cfg.seed + 100,
+        data = record_trajectories(self.agent, self.make_eval_env, self.cfg.trajectory_starts, self.cfg.seed + 100,
                                    step=step)
         save_trajectories(trajectory_file(self.run_dir.path, step), data)
 
@@ -240,3 +254,4 @@ class Trainer:
 
     def final_return(self) -> float:
         return final_return(self.eval_rows, self.budget.total_steps, self.budget.final_window)
+

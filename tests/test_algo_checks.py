@@ -72,6 +72,11 @@ BAD = {
     "teen_variant": ("bogus", "algo.teen_variant='bogus': choose one of ['full', 'no_disc']"),
     "alpha": (-0.1, "algo.alpha=-0.1: must be >= 0"),
     "disc_lr": (0.0, "algo.disc_lr=0.0: must be positive"),
+    "log_n_offset": ("maybe", "log_n_offset"),
+    # teen, ccep (each its own rules)
+    "eval_rule": ("bogus", "algo.eval_rule='bogus': choose one of ['"),
+    # ccep
+    "partner_gradient": ("maybe", "partner_gradient"),
     # cmaes, cepg
     "n_grad": (11, "algo.n_grad=11: must lie in [1, 10] (n_actors), or null"),
     "es.sigma_init": (0.0, "algo.es.sigma_init=0.0: must be positive"),

@@ -20,7 +20,7 @@ LAYERS = (
                                                         "rdr.checkpoint", "rdr.migrate")),
     ("analysis: reads run directories, never the training code", ("analysis",)),
     ("methods, and what the loop records or reports", ("rdr.algos", "rdr.selective", "rdr.trajectories",
-                                                        "rdr.tracking")),
+                                                        "rdr.tracking", "rdr.actor_eval")),
     ("validation, and a run's parts built from its config", ("rdr.validation", "rdr.build")),
     ("the training loop", ("rdr.train",)),
     ("the run's lifecycle", ("rdr.lifecycle",)),
