@@ -28,8 +28,11 @@ RESTORE_REMEDY = ("Restore {file} from a backup, or move {run} away and rerun th
 
 
 def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()  # read in 1 MiB blocks (hashlib.file_digest is Python 3.11's)
     with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def log_digest(text: bytes) -> dict[str, Any]:

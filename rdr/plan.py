@@ -20,7 +20,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from rdr import checkpoint
+from rdr import checkpoint, migrate
 from rdr.config import actor_count, cpu_count
 from rdr.identity import RunDirectoryConflict, identity_of
 from rdr.lifecycle import skip_reason
@@ -166,7 +166,13 @@ def plan_job(overrides: list[str], cfg: DictConfig, priced: bool = True) -> JobP
     n_actors = actor_count(config.n_actors, config.algo.default_actors)
     directory = RunDirectory(job_dir(cfg))
     device_type = resolve_device(config.device, here=False).type  # part of the identity, as run() decides it
-    state, step, detail = job_state(directory, identity_of(config, n_actors, device_type), config.retry)
+    identity = identity_of(config, n_actors, device_type)
+    old = migrate.find_old(directory, config, identity)
+    state, step, detail = job_state(old or directory, identity, config.retry)
+    if old is not None:  # a launch moves it here (rdr.migrate); a sweep launches no finished run
+        where = "which stays there (a sweep launches no finished run)" if state in SKIPPED else \
+            "which the launch moves here"
+        detail = "; ".join(filter(None, [f"now at {old.path} (the layout without the budget), {where}", detail]))
     rate = None
     if priced and state in (NEW, RESUME):
         root = Path(config.run_root).absolute()

@@ -17,7 +17,7 @@ LAYERS = (
      ("rdr", "rdr.config", "rdr.identity", "rdr.devices", "rdr.rates", "rdr.confhelp", "rdr.hydra_compat",
       "rdr.envs", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras", "rdr.safeload")),
     ("storage: the run directory and what a resume reads", ("rdr.records", "rdr.attempts", "rdr.digests",
-                                                           "rdr.buffer", "rdr.checkpoint")),
+                                                           "rdr.buffer", "rdr.checkpoint", "rdr.migrate")),
     ("analysis: reads run directories, never the training code", ("analysis",)),
     ("methods, and what the loop records or reports", ("rdr.algos", "rdr.selective", "rdr.trajectories",
                                                         "rdr.tracking", "rdr.actor_eval")),
@@ -25,8 +25,8 @@ LAYERS = (
     ("the training loop", ("rdr.train",)),
     ("the run's lifecycle", ("rdr.lifecycle",)),
     ("entry points: launch, sweep, dry run, tuner, loaders, renderer",
-     ("rdr.cli", "rdr.hydra_config", "rdr.plan", "rdr.progress", "rdr.runs", "rdr.render", "rdr.tune",
-      "hydra_plugins", "analysis.cli", "analysis.__main__", "analysis.export")),
+     ("rdr.cli", "rdr.hydra_config", "rdr.hydra_overrides", "rdr.plan", "rdr.progress", "rdr.runs", "rdr.render",
+      "rdr.tune", "hydra_plugins", "analysis.cli", "analysis.__main__", "analysis.export")),
 )
 
 

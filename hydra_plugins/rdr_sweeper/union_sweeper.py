@@ -76,9 +76,11 @@ class UnionSweeper(BasicSweeper):
 
     def sweep(self, arguments: list[str]):
         from rdr import plan, progress
+        from rdr.validation import check_resolves
 
         self._jobs = self.expand(arguments)
         configs = self.check_jobs(self._jobs)
+        check_resolves(self.config, "hydra.sweep.dir")
         plans = self.plan_jobs(configs)
         if self.dry_run:
             print(plan.format_plan(plans, *plan.launcher_parallelism(self.config.hydra, len(plans))))
