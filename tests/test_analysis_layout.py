@@ -45,7 +45,8 @@ def test_the_one_panel_diversity_figure_of_the_report_now_fits(tmp_path, monkeyp
     save = figures.save_figure
     monkeypatch.setattr(figures, "save_figure", lambda fig, out, stem: drawn.append(fig) or save(fig, out, stem))
     assert main(["figure", "diversity", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
-    assert len(drawn) == 2 and all(outside(fig) == [] for fig in drawn)
+    # phi cosine, action distance and dead units (the synthetic runs log no unit overlap)
+    assert len(drawn) == 3 and all(outside(fig) == [] for fig in drawn)
     assert "mean pairwise cosine of actor" in " ".join(drawn[0]._suptitle.get_text().split())  # wrapped, not cut
 
 

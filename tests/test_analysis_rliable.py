@@ -148,8 +148,10 @@ def _drawn(monkeypatch, argv):
     from analysis import cli
 
     made = {}
-    monkeypatch.setattr(cli, "_save", lambda figs, out, numbers: made.update(fig=next(iter(figs.values())),
-                                                                          frame=next(iter(numbers.values()))))
+    def keep(figs, out, numbers, policy="rule"):
+        made.update(fig=next(iter(figs.values())), frame=next(iter(numbers.values())))
+
+    monkeypatch.setattr(cli, "_save", keep)
     assert main(argv) == 0
     return made["fig"], made["frame"]
 

@@ -136,7 +136,9 @@ def test_identity_holds_the_device_type_and_a_cpu_identity_is_as_before():
 def test_resuming_or_skipping_across_cpu_and_cuda_is_refused(monkeypatch, tmp_path, stored_type, requested):
     FakeCuda(monkeypatch, 1)
     config = lifecycle.to_config(compose_config(*TINY))
-    result = {"status": "completed", "final_return": 1.0, "identity": identity_of(config, 2, stored_type)}
+    result = {"status": "completed", "final_return": 1.0, "algo": config.algo.name, "env": config.env.name,
+              "beta": config.beta, "n_actors": 2, "seed": config.seed, "steps": config.budget.total_steps,
+              "total_steps": config.budget.total_steps, "identity": identity_of(config, 2, stored_type)}
     (tmp_path / "result.json").write_text(json.dumps(result))
     want = "cuda" if stored_type == "cpu" else "cpu"
     with pytest.raises(RunDirectoryConflict, match=f"trained on {stored_type}; this launch would continue it on "

@@ -109,7 +109,7 @@ class Sweep:
         return self.proc.returncode, out, err
 
     def run_dir(self, seed: int) -> Path:
-        (found,) = (self.root / self.name).glob(f"td3/*/*/*/seed{seed}")
+        (found,) = (self.root / self.name).glob(f"smoke/td3/*/*/*/seed{seed}")
         return found
 
     def record(self, seed: int) -> dict:
@@ -131,7 +131,7 @@ def wait_for_checkpoint(sweep: Sweep, seed: int, timeout: float = 300) -> dict:
     """The record of the seed's run once its first checkpoint exists (the run is then mid-way)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        dirs = list((sweep.root / sweep.name).glob(f"td3/*/*/*/seed{seed}/checkpoint.pt"))
+        dirs = list((sweep.root / sweep.name).glob(f"smoke/td3/*/*/*/seed{seed}/checkpoint.pt"))
         if dirs:
             return json.loads((dirs[0].parent / "result.json").read_text())
         assert sweep.proc.poll() is None, sweep.proc.communicate()

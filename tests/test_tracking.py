@@ -60,6 +60,11 @@ def resumed(tmp_path_factory) -> Path:
     return run_dir
 
 
+def run_root_of(run_dir: Path) -> Path:
+    """The run root above a run directory of sweep `trk` (the run path's depth is rdr.config.run_path's)."""
+    return next(parent.parent for parent in run_dir.parents if parent.name == "trk")
+
+
 def csv_points(run_dir: Path) -> set[tuple[str, int, float]]:
     """(tag, step, value) of every value in train.csv and eval.csv, tagged as the backends tag them."""
     points = set()
@@ -154,10 +159,11 @@ def test_wandb_offline_runs_share_one_id_and_hold_the_metrics_and_config(resumed
 def test_mlflow_holds_one_run_with_the_metrics_once_and_the_config_as_params(resumed):
     from mlflow import MlflowClient
 
-    client = MlflowClient(tracking_uri=f"sqlite:///{resumed.parents[4] / 'mlflow.db'}")
+    client = MlflowClient(tracking_uri=f"sqlite:///{run_root_of(resumed) / 'mlflow.db'}")
     (experiment,) = [e for e in client.search_experiments() if e.name == "trk"]
     (run,) = client.search_runs([experiment.experiment_id])
-    assert run.info.status == "FINISHED" and run.info.run_name == resumed.relative_to(resumed.parents[3]).as_posix()
+    assert run.info.status == "FINISHED"
+    assert run.info.run_name == resumed.relative_to(run_root_of(resumed) / "trk").as_posix()
     assert run.data.tags[tracking.MLFLOW_RUN_TAG] == str(resumed)
     assert run.data.params["algo.hidden"] == "[32, 32]" and run.data.params["budget.total_steps"] == "300"
     points = set()
@@ -298,7 +304,7 @@ def test_export_sends_a_finished_runs_rows_to_every_backend_once(resumed, tmp_pa
 
     for var in ("WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR"):
         monkeypatch.setenv(var, str(tmp_path / var))
-    copy = tmp_path / "runs" / resumed.relative_to(resumed.parents[4])
+    copy = tmp_path / "runs" / resumed.relative_to(run_root_of(resumed))
     copy.mkdir(parents=True)
     for name in ("train.csv", "eval.csv", "result.json"):
         (copy / name).write_bytes((resumed / name).read_bytes())

@@ -131,14 +131,14 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tiny, tmp_path, mon
     original = train.Trainer.log_eval
     def crash_at_second_eval(self, *args):
         if self.progress.step == 200:
-            raise KeyboardInterrupt  # the process dies after the checkpoint at step 150
+            raise KeyboardInterrupt  # a second Ctrl-C at step 200, before its checkpoint: the last is step 100
         original(self, *args)
 
     monkeypatch.setattr(train.Trainer, "log_eval", crash_at_second_eval)
     with pytest.raises(KeyboardInterrupt):
         lifecycle.run(cfg, tmp_path / "cut")
     record = json.loads((tmp_path / "cut" / "result.json").read_text())
-    assert record["status"] == "failed" and "KeyboardInterrupt" in record["error"]
+    assert record["status"] == "interrupted" and "the last checkpoint is step 100" in record["error"]
     monkeypatch.setattr(train.Trainer, "log_eval", original)
     lifecycle.run(cfg, tmp_path / "cut")
     assert {"actor1_return_mean", "actor1_q", "unit_overlap_l2"} <= set(read_eval(tmp_path / "cut").columns)
