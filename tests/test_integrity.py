@@ -281,25 +281,6 @@ def test_path_forming_values_and_retry_are_checked_before_anything_is_created(tm
     assert not list(tmp_path.iterdir())
 
 
-def test_a_hydra_config_left_without_a_job_directory_does_not_break_a_refusal(tmp_path):
-    """In-process multirun (tests, notebooks) leaves HydraConfig set with output_dir missing."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.hydra_config import HydraConfig
-
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
-        hydra_node = compose("config", return_hydra_config=True)
-    instance = HydraConfig.instance()
-    previous, instance.cfg = instance.cfg, None
-    instance.set_config(hydra_node)
-    try:
-        assert lifecycle.hydra_run_dir() is None
-        with pytest.raises(ConfigError, match="sweep='a/b'"):
-            lifecycle.run(cfg("sweep=a/b", f"run_root={tmp_path}"))
-    finally:
-        instance.cfg = previous
-    assert not list(tmp_path.iterdir())
-
-
 def test_refused_launches_leave_nothing_behind(tmp_path):
     def launch(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, str(ROOT / "launch.py"), "progress=false", *args], cwd=tmp_path,

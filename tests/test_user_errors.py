@@ -99,11 +99,14 @@ def test_closest_finds_a_key_by_its_whole_name_or_its_last_part():
 def test_a_refusal_names_the_key_after_a_composition_left_hydras_config_without_an_output_dir(tmp_path):
     """As in a pytest-xdist worker after another test composed with the compose API (Hydra's runtime.output_dir
     is ??? there): the refusal, not a MissingMandatoryValue from looking up the directory Hydra made."""
+    instance = HydraConfig.instance()
+    previous = instance.cfg
     with initialize_config_dir(str(CONF), version_base="1.3"):
-        HydraConfig.instance().set_config(compose("config", return_hydra_config=True))
+        instance.set_config(compose("config", return_hydra_config=True))
     try:
+        assert lifecycle.hydra_run_dir() is None
         with pytest.raises(ConfigError, match="sweep='../x': must be one directory name"):
             lifecycle.run(compose_config("sweep=../x", f"run_root={tmp_path}"))
     finally:
-        HydraConfig.instance().cfg = None
+        instance.cfg = previous
     assert not list(tmp_path.iterdir())
