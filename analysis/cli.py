@@ -16,6 +16,9 @@ from analysis import (
     curves,
     export,
     figures,
+    publish,
+    report,
+    report_page,
     rescoring,
     scores,
     summary,
@@ -112,6 +115,17 @@ def _parser() -> argparse.ArgumentParser:
 
     text = "every actor's stored trajectories, one panel per run, baseline and RDR side by side (PNG + PDF)"
     trajectories.add_arguments(subcommand("trajectories", text))
+
+    p = command("report", "one results page of any sweep: DIR/README.md with what was run and its cost, a table of "
+                "cells per task (CIs, Welch marks, the paper's numbers), figures, per-actor scores, every cell's rerun "
+                "command and every run left out; figures as PNG and numbers as CSV beside it")
+    p.add_argument("--out", type=Path, required=True, help="output directory (its README.md is the page)")
+    bootstrap_options(p)
+
+    p = subcommand("publish", "copy a sweep's completed run records (result.json, eval.csv, train.csv, trajectories, "
+                   ".hydra; no weights or checkpoints) and its plan into a folder to commit; never overwrites")
+    p.add_argument("sweep", type=Path, help="the sweep's folder (the one holding multirun.yaml)")
+    p.add_argument("--to", type=Path, required=True, help="where the records go")
 
     command("export", "replay the CSV files of finished runs into tracking backends, for runs that completed before "
             "the logger was added (idempotent)", runs=", and the logger overrides as launch.py takes them: "
@@ -309,6 +323,13 @@ def _status(args: argparse.Namespace, runset: RunSet) -> None:
         print("\n" + "\n".join(failures))
 
 
+def _report(args: argparse.Namespace, runset: RunSet) -> None:
+    _check_out(args.out)
+    made = report.build_report([str(r) for r in args.runs], args.out, runset, args.reps, args.seed)
+    for path in report.write_report(made, report_page.render(made), report_page.cells_frame(made)):
+        print(f"wrote {path}", file=sys.stderr)
+
+
 _COMMANDS = {
     "table": _table,
     "figure": _figure,
@@ -317,6 +338,7 @@ _COMMANDS = {
     "status": _status,
     "curves": _curves,
     "export": export.export,
+    "report": _report,
 }
 
 
@@ -345,6 +367,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "export":
             export.take_overrides(args)
+        if args.command == "publish":
+            print(f"{plural(publish.publish(args.sweep, args.to), 'file')} copied to {args.to}", file=sys.stderr)
+            return 0
         if args.command == "trajectories":  # reads trajectory files, not the run table
             _check_out(args.out)
             return trajectories.run(args)
@@ -358,6 +383,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scores.ScoreError,
         curves.NoCurvesError,
         export.ExportError,
+        publish.PublishError,
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

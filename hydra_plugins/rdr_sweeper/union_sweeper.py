@@ -63,16 +63,7 @@ class UnionSweeper(BasicSweeper):
 
     def expand(self, arguments: list[str]) -> list[list[str]]:
         """The override lists of every job, in grid order, without repeats."""
-        parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
-        jobs, seen = [], set()
-        for grid in self.grids:
-            lines = [f"{key}={value}" for key, value in {**self.params, **grid}.items()] + list(arguments)
-            (batch,) = BasicSweeper.split_arguments(parser.parse_overrides(lines), None)
-            for job in batch:
-                if frozenset(job) not in seen:
-                    seen.add(frozenset(job))
-                    jobs.append(job)
-        return jobs
+        return union_jobs(self.params, self.grids, arguments, self.hydra_context.config_loader)
 
     def sweep(self, arguments: list[str]):
         from rdr import plan, progress
@@ -135,6 +126,21 @@ class UnionSweeper(BasicSweeper):
 
     def split_arguments(self, overrides, max_batch_size):  # called by BasicSweeper.sweep in place of its own
         return list(self.split_overrides_to_chunks(self._jobs, max_batch_size)) if self._jobs else []
+
+
+def union_jobs(params: Any, grids: Any, arguments: list[str], config_loader: Any = None) -> list[list[str]]:
+    """The override lists of every job of ``params`` x each grid, then the command line's ``arguments``, in grid
+    order, without repeats. Also how analysis reads a finished sweep's plan back from its multirun.yaml."""
+    parser = OverridesParser.create(config_loader=config_loader)
+    jobs, seen = [], set()
+    for grid in [dict(g) for g in grids or []] or [{}]:
+        lines = [f"{key}={value}" for key, value in {**dict(params or {}), **grid}.items()] + list(arguments)
+        (batch,) = BasicSweeper.split_arguments(parser.parse_overrides(lines), None)
+        for job in batch:
+            if frozenset(job) not in seen:
+                seen.add(frozenset(job))
+                jobs.append(job)
+    return jobs
 
 
 @contextmanager

@@ -1,0 +1,85 @@
+"""What a set of runs was run with and what it cost: code, packages, machines, and CPU-hours spent and estimated.
+
+Read from each run's result.json (rdr/records.py writes its provenance, rdr/attempts.py every attempt). The
+CPU-hours spent are each attempt's training wall time times the torch threads it ran with; the estimate is what
+the dry run prices the same jobs at from the reference machine's rates (rdr/rates.py), so the two can be
+compared for a sweep whose own runs would otherwise be the measurement.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from analysis.runs import Run
+from rdr.attempts import recorded
+from rdr.rates import reference_rate
+
+PAPER_STEPS = 1_000_000
+"""The paper's protocol: 1M environment steps per run (Section IV.A)."""
+
+
+@dataclass(frozen=True)
+class Provenance:
+    commits: Counter
+    """(commit, dirty) -> runs; a run trained by several attempts counts each distinct code once."""
+    versions: Counter
+    """The package versions as one text -> runs."""
+    machines: Counter
+    """hostname (platform, Python) -> attempts."""
+    slurm_attempts: int
+    attempts: int
+    cpu_hours: float
+    estimated_cpu_hours: float | None
+    """The dry run's reference estimate for the steps the same attempts trained; None when one has no rate."""
+
+
+def _threads(record: dict, attempt: dict) -> int:
+    """The threads an attempt ran with: the config's count where it names one (older records stored torch's
+    thread count before the config's was applied), else what the attempt recorded."""
+    configured = (record.get("config") or {}).get("threads")
+    if isinstance(configured, int) and configured > 0:
+        return configured
+    return int(attempt.get("torch_threads") or 1)
+
+
+def _machine(record: dict, attempt: dict) -> str:
+    host = attempt.get("hostname") or record.get("hostname")
+    if host is None:
+        return "not recorded"
+    return f"{host} ({record.get('platform')}, Python {record.get('python')})"
+
+
+def provenance(runs: Sequence[Run]) -> Provenance:
+    commits: Counter = Counter()
+    versions: Counter = Counter()
+    machines: Counter = Counter()
+    slurm = attempts = 0
+    seconds = 0.0
+    estimate: float | None = 0.0
+    for run in runs:
+        record = json.loads((run.path / "result.json").read_text())
+        commits[(record.get("git_commit"), bool(record.get("git_dirty")))] += 1
+        versions[", ".join(f"{k} {v}" for k, v in sorted((record.get("versions") or {}).items()))] += 1
+        for attempt in recorded(record):
+            attempts += 1
+            slurm += bool(attempt.get("slurm"))
+            machines[_machine(record, attempt)] += 1
+            seconds += float(attempt.get("wall_time_s") or 0.0) * _threads(record, attempt)
+            rate = reference_rate(run.algo, run.n_actors, _threads(record, attempt))
+            trained = int(attempt.get("steps") or 0) - int(attempt.get("start_step") or 0)
+            estimate = None if rate is None or estimate is None else \
+                estimate + trained / rate.steps_per_s / 3600 * rate.threads
+    return Provenance(commits, versions, machines, slurm, attempts, seconds / 3600, estimate)
+
+
+def budget_line(budget: dict) -> str:
+    """The budget, and what fraction of the paper's protocol it is."""
+    steps = int(budget["total_steps"])
+    share = steps / PAPER_STEPS
+    fraction = "the paper's protocol" if share == 1 else f"{share:.2%} of the paper's {PAPER_STEPS:,}-step protocol"
+    return (f"`{budget.get('name', '?')}`: {steps:,} environment steps per run ({fraction}); an evaluation of "
+            f"{budget.get('eval_episodes', '?')} episodes every {int(budget.get('eval_every', 0)):,} steps; the final "
+            f"return is the mean evaluation return after step {steps - int(budget.get('final_window', steps)):,}")

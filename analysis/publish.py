@@ -1,0 +1,74 @@
+"""``python -m analysis publish SWEEP --to DIR``: copy a sweep's finished run records into a folder to commit.
+
+    python -m analysis publish runs/reference --to results/reference/records/reference
+
+Copies the sweep's multirun.yaml (its plan) and, of every completed run whose files pass their digests, what
+the results page and its checks read: result.json, eval.csv, train.csv, trajectories/ and .hydra/. Weights
+(agent.pt) and checkpoints stay behind: result.json still vouches for agent.pt, so the checks of published
+records name the files they skip (rdr.digests.completed_run_problems with ``only``). A file already published
+is never overwritten: if it differs, the copy stops and names it.
+"""
+
+from __future__ import annotations
+
+import filecmp
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from rdr.digests import completed_run_problems
+from rdr.records import run_dirs_under
+
+PUBLISHED = ("result.json", "eval.csv", "train.csv")
+PUBLISHED_DIRS = ("trajectories", ".hydra")
+PLAN = "multirun.yaml"
+
+
+class PublishError(Exception):
+    """A published file that differs from the run's own."""
+
+
+def published_files(run_dir: Path) -> list[Path]:
+    """The files of a run that are published, relative to the run directory."""
+    names = [Path(n) for n in PUBLISHED if (run_dir / n).is_file()]
+    for folder in PUBLISHED_DIRS:
+        names += sorted(p.relative_to(run_dir) for p in (run_dir / folder).glob("*") if p.is_file())
+    return names
+
+
+def vouched_published(record: dict) -> list[str]:
+    """The vouched files (result.json's ``files``) that are published: all but the weights."""
+    return [name for name in record.get("files", {}) if name.split("/")[0] in (*PUBLISHED, *PUBLISHED_DIRS)]
+
+
+def _copy(source: Path, target: Path) -> bool:
+    if target.exists():
+        if not filecmp.cmp(source, target, shallow=False):
+            raise PublishError(f"{target} is already published and differs from {source}; nothing was overwritten")
+        return False
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(source, target)
+    return True
+
+
+def publish(sweep: Path, dest: Path) -> int:
+    """Publish ``sweep``'s completed runs under ``dest``; returns the number of files copied."""
+    copied = 0
+    if (sweep / PLAN).is_file():
+        target = dest / PLAN
+        if target.exists() and not filecmp.cmp(sweep / PLAN, target, shallow=False):
+            shutil.copy2(sweep / PLAN, target)  # the plan of the newest launch; it names no result
+        else:
+            _copy(sweep / PLAN, target)
+    for run_dir in run_dirs_under([sweep]):
+        record = json.loads((run_dir / "result.json").read_text())
+        if record.get("status") != "completed":
+            continue
+        problems = completed_run_problems(run_dir, record, only=vouched_published(record))
+        if problems:
+            print(f"not published, damaged: {run_dir}: {problems[0]}", file=sys.stderr)  # noqa: T201
+            continue
+        relative = run_dir.relative_to(sweep)
+        copied += sum(_copy(run_dir / name, dest / relative / name) for name in published_files(run_dir))
+    return copied

@@ -1,0 +1,214 @@
+"""``python -m analysis report RUNS... --out DIR``: one self-contained results page of any sweep.
+
+It writes DIR/README.md (Markdown), the figures it shows as PNG and the numbers as CSV beside it. The page is
+a function of the records alone: the same records give a byte-identical README.md (no timestamp of its own, run
+paths relative to DIR, the figures saved without a date). Sections and their rules: analysis/report_page.py;
+the cells' statistics: analysis/report_cells.py; the sweep's plan: analysis/sweep_plan.py.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from analysis import aggregate, aggregate_figures, curves, figures, scores
+from analysis.cells import MixedCellError
+from analysis.grids import RDR_BETA, GridMismatchError, algo_label, env_label
+from analysis.layout import fit_text
+from analysis.provenance import Provenance, provenance
+from analysis.report_cells import ReportCell, build_cells
+from analysis.runs import Run, RunSet
+from analysis.sweep_plan import JobKey, SweepPlan, plan_of, read_plans, run_overrides
+
+README = "README.md"
+
+
+@dataclass(frozen=True)
+class Shown:
+    """A figure of the page, the numbers it draws, and the one-line reading under it."""
+
+    stem: str
+    title: str
+    figure: Figure
+    numbers: pd.DataFrame
+    reading: str
+
+
+@dataclass
+class Report:
+    roots: tuple[str, ...]
+    out: Path
+    runset: RunSet
+    plans: list[SweepPlan]
+    cells: list[ReportCell]
+    provenance: Provenance
+    commands: dict[int, str]
+    """id() of a cell -> the command that reruns it."""
+    not_started: list[tuple[SweepPlan, JobKey, list[str]]]
+    """Planned jobs with no run directory: the plan, the cell's values, its seeds not started."""
+    reps: int = aggregate.REPS
+    seed: int = aggregate.SEED
+    """The bootstrap's replicates and random state."""
+    shown: list[Shown] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    """Figures that could not be drawn, and why."""
+
+    def relative(self, path: Path) -> str:
+        return Path(os.path.relpath(path.resolve(), self.out.resolve())).as_posix()
+
+
+def build_report(roots: Sequence[str], out: Path, runset: RunSet, reps: int = aggregate.REPS,
+                 seed: int = aggregate.SEED) -> Report:
+    plans = read_plans([Path(r) for r in roots])
+    placed = {id(run): _placement(run, plans) for run in runset.runs}
+    planned = {key: tuple(int(s) for s in seeds) for key, (_, _, seeds) in placed.items() if seeds is not None}
+    cells = build_cells(runset.runs, planned, reps, seed)
+    report = Report(tuple(roots), out, runset, plans, cells, provenance(runset.runs),
+                    {id(cell): _command(cell, placed) for cell in cells},
+                    _not_started(plans, runset, placed), reps, seed)
+    _add_figures(report, reps, seed)
+    return report
+
+
+def _placement(run: Run, plans: Sequence[SweepPlan]) -> tuple[SweepPlan | None, JobKey | None, list[str] | None]:
+    """The run's plan, its cell there and that cell's planned seeds (Nones for a run outside every plan)."""
+    plan, overrides = plan_of(run.path, plans), run_overrides(run.path)
+    if plan is None or overrides is None:
+        return None, None, None
+    key = plan.cell_of(overrides)
+    return plan, key, plan.seeds().get(key)
+
+
+def _command(cell: ReportCell, placed: dict) -> str:
+    """The cell's rerun command: its plan's, or one built from its runs' own overrides."""
+    plan, key, seeds = placed[id(cell.runs[0])]
+    if plan is not None and seeds is not None:
+        return plan.rerun_command(key)
+    overrides = run_overrides(cell.runs[0].path)
+    if overrides is None:
+        return "(no .hydra/overrides.yaml: the launch command is not recorded)"
+    seeds = ",".join(str(r.seed) for r in cell.runs)
+    line = [f"{k}={v}" for k, v in overrides.items() if k != "seed"] + [f"seed={seeds}"]
+    return " ".join(["python launch.py", *(["-m"] if len(cell.runs) > 1 else []), *line])
+
+
+def skipped_path(line: str) -> Path:
+    """The run directory a RunSet.skipped line names (it starts with "PATH: ")."""
+    return Path(line.partition(": ")[0])
+
+
+def _not_started(plans: Sequence[SweepPlan], runset: RunSet, placed: dict) -> list[tuple[SweepPlan, JobKey,
+                                                                                           list[str]]]:
+    """The planned jobs with no run directory at all (an unreadable one counts as started: it is listed apart)."""
+    started = {(id(placed[id(r)][0]), placed[id(r)][1], str(r.seed)) for r in runset.runs
+               if placed[id(r)][0] is not None}
+    for path in map(skipped_path, runset.skipped):
+        plan, overrides = plan_of(path, plans), run_overrides(path)
+        if plan is not None and overrides is not None:
+            started.add((id(plan), plan.cell_of(overrides), overrides.get("seed", "")))
+    return [(plan, key, left) for plan in plans for key, seeds in plan.seeds().items()
+            if (left := [s for s in seeds if (id(plan), key, s) not in started])]
+
+
+def _add_figures(report: Report, reps: int, seed: int) -> None:
+    """Per task the learning curves, then the aggregate and the mechanism figure; a figure the runs cannot give
+    becomes a note saying why."""
+    done = [r for r in report.runset.runs if r.status == "completed"]
+    for env in sorted({r.env for r in done}):
+        report.shown.append(_curves(env, [r for r in done if r.env == env], reps, seed))
+    for draw in (_aggregate, _mechanism):
+        try:
+            report.shown.extend(draw(done, reps, seed))
+        except (scores.ScoreError, GridMismatchError, MixedCellError, curves.NoCurvesError) as err:
+            report.notes.append(f"{draw.__doc__.splitlines()[0].rstrip('.')}: not drawn: {err}")
+
+
+def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
+    made, _, _ = curves.build_curves(runs, "return_mean", ["beta"], panel="algo", reps=reps, seed=seed)
+    fig = curves.curves_figure(made, "return_mean", reps)
+    figures.add_subtitle(fig, env_label(env))
+    ends = []
+    for panel in dict.fromkeys(c.panel for c in made):
+        ranked = sorted((c for c in made if c.panel == panel), key=lambda c: -c.mean[-1])
+        name = algo_label(panel.removeprefix("algo="))
+        others = "; ".join(f"{c.label}: {c.mean[-1]:.4g}" for c in ranked[1:])
+        ends.append(f"{name} ends at {ranked[0].mean[-1]:.4g}" if len(ranked) == 1 else
+                    f"{name} ends highest at {ranked[0].label} ({ranked[0].mean[-1]:.4g}; {others})")
+    reading = (f"Mean return at the last evaluation: {'; '.join(ends)}. One panel per algorithm, one line per beta; "
+               "the band is the seeds' bootstrap interval of the mean.")
+    return Shown(f"curves_{env}", f"Learning curves, {env_label(env)}", fig, curves.curves_frame(made), reading)
+
+
+def _aggregate(runs: list[Run], reps: int, seed: int) -> list[Shown]:
+    """The aggregate figures (IQM, P(RDR > base))."""
+    scoreset, _ = scores.sweep_scores(runs, ["algo", "beta", "n_actors"], "env", "minmax", "beta=0")
+    intervals = aggregate.interval_estimates(scoreset, reps, seed)
+    caption = aggregate_figures.interval_caption(reps, aggregate.one_run_per_task(scoreset), len(scoreset.scores))
+    iqm = intervals[intervals["statistic"] == "IQM"].sort_values("value", ascending=False)
+    top = iqm.iloc[0]
+    shown = [Shown("aggregate_iqm", "Aggregate scores", aggregate_figures.intervals_figure(
+        intervals, f"Aggregate scores: {caption}"), intervals,
+        f"Scores are the {scoreset.normalisation}. The highest IQM is {top['method']}: {top['value']:.3f} "
+        f"[{top['low']:.3f}, {top['high']:.3f}].")]
+    results = aggregate.pair_aggregates(scoreset, reps, seed)
+    if not results:
+        raise scores.ScoreError("no RDR cell has a completed beta = 0 base on a common task")
+    pooled = results[-1]
+    above = "above 0.5 beyond its interval" if pooled.improvement.low > 0.5 else \
+        "below 0.5 beyond its interval" if pooled.improvement.high < 0.5 else "an interval that includes 0.5"
+    shown.append(Shown("aggregate_improvement", "Probability of improvement", aggregate_figures.improvement_figure(
+        results, f"P(RDR > its beta = 0 base): {caption}"), aggregate_figures.improvement_frame(results),
+        f"Pooled over the {len(results) - 1 if len(results) > 1 else 1} RDR cells with a base, P(RDR > base) = "
+        f"{pooled.improvement.value:.3f} [{pooled.improvement.low:.3f}, {pooled.improvement.high:.3f}]: {above}."))
+    return shown
+
+
+def _mechanism(runs: list[Run], reps: int, seed: int) -> list[Shown]:
+    """The mechanism figure (phi cosine, dead units, unit overlap)."""
+    betas = sorted({r.beta for r in runs if r.beta > 0 and r.n_actors > 1})
+    beta = RDR_BETA if RDR_BETA in betas else (betas[0] if betas else RDR_BETA)
+    fig = figures.mechanism_curves(runs, beta)
+    last = _last_values(runs, "phi_cosine")
+    parts = []
+    for (algo, env), values in sorted(last.items()):
+        if 0.0 in values and beta in values:
+            parts.append(f"{algo} on {env_label(env)} {values[0.0]:.3f} at beta = 0, {values[beta]:.3f} with RDR")
+    reading = (f"RDR at beta = {beta:g} against its base. Mean phi cosine between the actors at the last "
+               f"evaluation: {'; '.join(parts) or 'no cell has both'}.")
+    frame = pd.DataFrame([{"algo": a, "env": e, "beta": b, "phi_cosine_last": v}
+                          for (a, e), values in sorted(last.items()) for b, v in sorted(values.items())])
+    return [Shown("mechanism", "What RDR does to the actors", fig, frame, reading)]
+
+
+def _last_values(runs: list[Run], column: str) -> dict[tuple[str, str], dict[float, float]]:
+    """The mean over seeds of each multi-actor cell's ``column`` at its last evaluation, by (algo, env), beta."""
+    found: dict[tuple[str, str], dict[float, list[float]]] = {}
+    for run in runs:
+        if run.n_actors > 1 and run.evals is not None and column in run.evals.columns and len(run.evals):
+            value = float(pd.to_numeric(run.evals[column], errors="coerce").iloc[-1])
+            if np.isfinite(value):
+                found.setdefault((run.algo, run.env), {}).setdefault(run.beta, []).append(value)
+    return {key: {b: float(np.mean(v)) for b, v in by_beta.items()} for key, by_beta in found.items()}
+
+
+def write_report(report: Report, text: str, cells: pd.DataFrame) -> list[Path]:
+    """README.md (``text``), each figure's PNG (no date in its metadata) and CSV, and ``cells`` as cells.csv, under
+    ``report.out``."""
+    out = report.out
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for shown in report.shown:
+        shown.figure.set_dpi(figures.SAVE_DPI)
+        fit_text(shown.figure)
+        shown.figure.savefig(out / f"{shown.stem}.png", dpi=figures.SAVE_DPI, metadata={"Software": None})
+        shown.numbers.to_csv(out / f"{shown.stem}.csv", index=False)
+        written += [out / f"{shown.stem}.png", out / f"{shown.stem}.csv"]
+    cells.to_csv(out / "cells.csv", index=False)
+    (out / README).write_text(text)
+    return [*written, out / "cells.csv", out / README]

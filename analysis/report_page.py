@@ -1,0 +1,252 @@
+"""The Markdown of a results page (analysis/report.py): what was run, a table of cells per task with its reading,
+the figures with theirs, the per-actor scores, every cell's rerun command, and every run left out and why.
+
+Every sentence is made from the records, so regenerating the page from the same records gives it byte for byte.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable
+
+import pandas as pd
+
+from analysis.grids import env_label
+from analysis.provenance import PAPER_STEPS, budget_line
+from analysis.report import Report, skipped_path
+from analysis.report_cells import ReportCell, significant
+from analysis.rescoring import POLICIES
+from analysis.stats import summarize
+from analysis.tables import ALPHA
+from rdr.wording import plural
+
+REMEDIES = {
+    "running": "still running, or stopped less than --stale-minutes ago: wait, then rerun its command (it resumes)",
+    "interrupted": "rerun its command: it resumes from its last verified checkpoint",
+    "failed": "read the error in its result.json; rerun its command to resume from its checkpoint, or add "
+              "retry=restart to start again",
+    "diverged": "rerun its command with retry=diverged (resumes from the last good checkpoint) or retry=restart",
+    "pruned": "stopped by the tuner (python -m rdr.tune): not a result",
+    "unscored": "lacks the per-actor evaluations a re-scoring needs",
+}
+DAMAGED_REMEDY = ("restore the files from where they were copied; or move the directory away and rerun the cell's "
+                  "command, which trains it again")
+
+
+def render(report: Report) -> str:
+    sections = [_header(report), _what_was_run(report), *_task_sections(report), _figures(report),
+                _per_actor(report), _commands(report), _left_out(report)]
+    return "\n\n".join(s.rstrip("\n") for s in sections if s) + "\n"
+
+
+def _header(report: Report) -> str:
+    sweeps = sorted({str(r.identity.get("sweep", "?")) for r in report.runset.runs})
+    roots = " ".join(report.roots)
+    return (f"# Results: {', '.join(f'`{s}`' for s in sweeps)}\n\n"
+            f"Made by `python -m analysis report {roots} --out {report.out.as_posix()}` from the run records under "
+            f"{', '.join(f'`{r}`' for r in report.roots)}. Every number is recomputed from those records "
+            "(result.json, eval.csv), and the same records give this page byte for byte.")
+
+
+def seed_ranges(seeds: Iterable[int]) -> str:
+    """0,1,2,4 -> "0-2, 4"."""
+    values = sorted(set(seeds))
+    parts, start = [], None
+    for i, seed in enumerate(values):
+        start = seed if start is None else start
+        if i + 1 == len(values) or values[i + 1] != seed + 1:
+            parts.append(str(seed) if start == seed else f"{start}-{seed}")
+            start = None
+    return ", ".join(parts) or "none"
+
+
+def _what_was_run(report: Report) -> str:
+    runs, prov = report.runset.runs, report.provenance
+    lines = ["## What was run", ""]
+    for plan in report.plans:
+        lines.append(f"- **Sweep** `{report.relative(plan.root)}`: `python launch.py -m {' '.join(plan.command)}`, "
+                     f"{plural(len(plan.jobs), 'job')} planned")
+    statuses = Counter(r.status for r in runs)
+    found = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items(), key=lambda item: item[0] != "completed"))
+    missing = sum(len(seeds) for _, _, seeds in report.not_started)
+    lines.append(f"- **Runs**: {plural(len(runs), 'run directory', 'run directories')} read ({found})"
+                 + (f"; {plural(missing, 'planned job')} not started" if missing else "")
+                 + (f"; {len(report.runset.skipped)} unreadable or damaged" if report.runset.skipped else ""))
+    budgets = {tuple(sorted(r.budget.items())): r.budget for r in runs if r.budget}
+    for budget in budgets.values():
+        lines.append(f"- **Budget** {budget_line(budget)}")
+    lines.append(f"- **Seeds**: {seed_ranges(r.seed for r in runs)}")
+    for (commit, dirty), n in sorted(prov.commits.items(), key=lambda item: str(item[0])):
+        tree = "with uncommitted changes" if dirty else "clean working tree"
+        lines.append(f"- **Code**: commit `{commit or 'unknown'}` ({tree}): {plural(n, 'run')}")
+    for versions, n in sorted(prov.versions.items()):
+        lines.append(f"- **Packages**: {versions or 'not recorded'}: {plural(n, 'run')}")
+    for machine, n in sorted(prov.machines.items()):
+        lines.append(f"- **Machine**: {machine}: {plural(n, 'attempt')}")
+    if prov.slurm_attempts:
+        lines.append(f"- **SLURM**: {plural(prov.slurm_attempts, 'attempt')} ran as SLURM jobs")
+    cost = (f"- **Cost**: {prov.cpu_hours:.2f} CPU-hours spent in {plural(prov.attempts, 'attempt')} (each attempt's "
+            "training wall time x its torch threads)")
+    if prov.estimated_cpu_hours is not None:
+        cost += (f"; the dry run prices the steps they trained at {prov.estimated_cpu_hours:.2f} CPU-hours (the "
+                 "reference machine's rates, rdr/rates.py)")
+    lines.append(cost)
+    return "\n".join(lines)
+
+
+def _num(value: float) -> str:
+    return "-" if value is None or math.isnan(value) else f"{value:,.0f}" if abs(value) >= 1000 else f"{value:.3f}"
+
+
+def _seeds(cell: ReportCell) -> str:
+    done = cell.completed_seeds
+    planned = f"{len(cell.planned)}" if cell.planned is not None else f"{len(cell.runs)} found"
+    return f"{len(done)}/{planned}" + (f" ({seed_ranges(done)})" if done else "")
+
+
+def _versus(cell: ReportCell) -> str:
+    if cell.beta == 0:
+        return "base"
+    if cell.base is None:
+        return "no base"
+    if cell.comparison is None:
+        return "fewer than 2 seeds a side"
+    diff, mark = cell.comparison.difference, ""
+    if significant(cell.comparison):
+        mark = " ↑" if diff.value > 0 else " ↓"
+    return f"{diff.value:+.3f} [{diff.low:+.3f}, {diff.high:+.3f}]{mark} (p = {cell.comparison.p_value:.2g})"
+
+
+def _paper(cell: ReportCell) -> str:
+    if cell.paper is None:
+        return "-"
+    return f"{_num(cell.paper.mean)} ± {_num(cell.paper.std)} (Table {cell.paper.table})"
+
+
+def _budget_note(cells: list[ReportCell]) -> str:
+    steps = sorted({r.total_steps for c in cells for r in c.runs})
+    if steps == [PAPER_STEPS] or not any(c.paper for c in cells):
+        return "the published mean ± std"
+    ours = ", ".join(f"{s:,}" for s in steps)
+    return f"the published mean ± std after {PAPER_STEPS:,} steps, {PAPER_STEPS / max(steps):g}x this budget ({ours})"
+
+
+def _task_sections(report: Report) -> list[str]:
+    """Per task, its table of cells with what the columns are, and the reading of each RDR cell against its base."""
+    sections = []
+    for env in dict.fromkeys(c.env for c in report.cells):
+        cells = [c for c in report.cells if c.env == env]
+        lines = [f"## {env_label(env)}", "", "| cell | final return | 95% CI | seeds | vs beta = 0 | paper |",
+                 "|---|---|---|---|---|---|"]
+        for cell in cells:
+            s = summarize(cell.finals)
+            ci = f"[{_num(cell.ci.low)}, {_num(cell.ci.high)}]" if cell.ci else "-"
+            value = f"{_num(s.mean)} ± {_num(s.std)}" if s.n > 1 else _num(s.mean)
+            lines.append(f"| {cell.name} | {value} | {ci} | {_seeds(cell)} | {_versus(cell)} | {_paper(cell)} |")
+        lines += ["", "Final return: mean ± std (ddof 1) over the completed seeds. 95% CI: percentile bootstrap of "
+                  f"the mean ({report.reps} resamples of the seeds, random state {report.seed}). Vs beta = 0: the "
+                  "difference of means from the same algorithm's beta = 0 cell with its bootstrap interval, ↑ or ↓ "
+                  f"where Welch's t-test gives p < {ALPHA:g} (the paper's marking). Paper: {_budget_note(cells)}.", "",
+                  "**Reading.**", "", *_readings(cells)]
+        sections.append("\n".join(lines))
+    return sections
+
+
+def _readings(cells: list[ReportCell]) -> list[str]:
+    lines = []
+    for cell in cells:
+        if cell.comparison is None or cell.base is None:
+            continue
+        diff = cell.comparison.difference
+        verdict = (f"{cell.comparison.direction} than its base beyond the CI" if cell.comparison.beyond_ci else
+                   "within the CI of its base")
+        line = (f"- {cell.name}: {verdict} ({_num(summarize(cell.finals).mean)} against "
+                f"{_num(summarize(cell.base.finals).mean)}, difference {diff.value:+.3f} [{diff.low:+.3f}, "
+                f"{diff.high:+.3f}]).")
+        paper, base_paper = cell.paper, cell.base.paper
+        if paper and base_paper:
+            direction = "higher" if paper.mean > base_paper.mean else "lower"
+            line += (f" The paper (Table {paper.table}): {_num(paper.mean)} against {_num(base_paper.mean)}, "
+                     f"{direction}" + (", the same direction." if direction == cell.comparison.direction and
+                                       cell.comparison.beyond_ci else "."))
+        else:
+            line += " The paper has no such pair of cells."
+        lines.append(line)
+    return lines or ["- No RDR cell has a base with two or more completed seeds on both sides."]
+
+
+def _figures(report: Report) -> str:
+    lines = ["## Figures"]
+    for shown in report.shown:
+        lines += ["", f"### {shown.title}", "", f"![{shown.title}]({shown.stem}.png)", "",
+                  f"{shown.reading} Numbers: [{shown.stem}.csv]({shown.stem}.csv)."]
+    lines += [f"\n{note}" for note in report.notes]
+    return "\n".join(lines)
+
+
+def _per_actor(report: Report) -> str:
+    multi = [c for c in report.cells if c.n_actors > 1 and c.ci is not None]
+    if not multi:
+        return ""
+    lines = ["## Per-actor scores", "", "Each actor of a multi-actor run is also evaluated alone (eval.csv). Shown "
+             "here where a re-scoring's mean final return lies outside the 95% CI of the method's own rule; they "
+             "are never used to pick the reported number (docs/analysis.md)."]
+    shown = [(c, policy, mean) for c in multi for policy, mean in c.rescored.items()]
+    if not shown:
+        return "\n".join([*lines, "", f"None of the {plural(len(multi), 'multi-actor cell')} differs so."])
+    lines += ["", "| cell | rule (95% CI) | re-scoring | its mean |", "|---|---|---|---|"]
+    for cell, policy, mean in shown:
+        rule = f"{_num(summarize(cell.finals).mean)} [{_num(cell.ci.low)}, {_num(cell.ci.high)}]"
+        lines.append(f"| {env_label(cell.env)}: {cell.name} | {rule} | `{policy}`: {POLICIES[policy]} | {_num(mean)} |")
+    return "\n".join(lines)
+
+
+def _commands(report: Report) -> str:
+    lines = ["## Rerun commands", "", "From the repository root. A completed run is skipped by its own command; add "
+             "`run_root=DIR` to train it again elsewhere and compare (seed=N for one seed).", "",
+             "| cell | command |", "|---|---|"]
+    lines += [f"| {env_label(c.env)}: {c.name} | `{report.commands[id(c)]}` |" for c in report.cells]
+    return "\n".join(lines)
+
+
+def _left_out(report: Report) -> str:
+    lines = ["## Not in the tables", ""]
+    unfinished = [r for r in report.runset.runs if r.status != "completed"]
+    for run in unfinished:
+        error = (run.error or "").strip().splitlines()
+        lines.append(f"- `{report.relative(run.path)}`: {run.status}" + (f" ({error[0]})" if error else "")
+                     + f" at step {run.steps:,}: {REMEDIES.get(run.status, 'see its result.json')}")
+    for plan, key, seeds in report.not_started:
+        cell = " ".join(f"{k}={v}" for k, v in key)
+        lines.append(f"- not started: {cell} seed {seed_ranges(int(s) for s in seeds)}: `{plan.rerun_command(key)}` "
+                     "runs it")
+    for line in report.runset.skipped:
+        path, _, why = line.partition(": ")
+        lines.append(f"- `{report.relative(skipped_path(line))}`: unreadable or damaged ("
+                     f"{why.splitlines()[0]}): {DAMAGED_REMEDY}")
+    for line in report.runset.warnings:
+        lines.append(f"- warning: {line}")
+    if len(lines) == 2:
+        lines.append("Nothing: every planned run completed and every record passed its checks.")
+    return "\n".join(lines)
+
+
+def cells_frame(report: Report) -> pd.DataFrame:
+    """The numbers of the cell tables, one row per cell."""
+    rows = []
+    for cell in report.cells:
+        s, diff = summarize(cell.finals), cell.comparison.difference if cell.comparison else None
+        rows.append({"env": cell.env, "algo": cell.algo, "beta": cell.beta, "n_actors": cell.n_actors,
+                     "other_keys": cell.extra, "mean": s.mean, "std": s.std, "ci_low": cell.ci.low if cell.ci else None,
+                     "ci_high": cell.ci.high if cell.ci else None, "completed": s.n,
+                     "planned": len(cell.planned) if cell.planned is not None else None,
+                     "seeds": seed_ranges(cell.completed_seeds),
+                     "diff_vs_base": diff.value if diff else None, "diff_low": diff.low if diff else None,
+                     "diff_high": diff.high if diff else None,
+                     "welch_p": cell.comparison.p_value if cell.comparison else None,
+                     "paper_table": cell.paper.table if cell.paper else None,
+                     "paper_mean": cell.paper.mean if cell.paper else None,
+                     "paper_std": cell.paper.std if cell.paper else None,
+                     "command": report.commands[id(cell)]})
+    return pd.DataFrame(rows)

@@ -1,0 +1,153 @@
+"""python -m analysis report: the results page of synthetic sweeps (one seed, partly finished with a plan, a
+damaged run, the paper's Table II preset), and python -m analysis publish."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from helpers import CONF
+from omegaconf import OmegaConf
+from synthetic_runs import seed_values, write_run
+
+from analysis.cli import main
+from analysis.publish import publish, vouched_published
+from analysis.stats import welch_pvalue
+
+DARC_BASE, DARC_RDR = seed_values(-16.0, 0.5, 3), seed_values(-10.0, 0.5, 3)
+
+
+def _plan(root, grids, command=("experiment=test",), params=None):
+    """The multirun.yaml Hydra writes at a sweep's root, reduced to what the report reads."""
+    root.mkdir(parents=True, exist_ok=True)
+    cfg = {"hydra": {"sweeper": {"params": params, "grids": grids}, "overrides": {"task": list(command)}}}
+    (root / "multirun.yaml").write_text(yaml.safe_dump(cfg))
+
+
+def _overrides(run_dir, **values):
+    (run_dir / ".hydra").mkdir(exist_ok=True)
+    lines = [f"{k}={v}" for k, v in values.items()] + ["experiment=test"]
+    (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(lines))
+
+
+def _run(root, algo, beta, seed, final, **kwargs):
+    path = write_run(root, algo, "nav2d_v2", beta, seed, final, **kwargs)
+    _overrides(path, algo=algo, beta=f"{beta:g}", seed=seed)
+    return path
+
+
+@pytest.fixture
+def partial(tmp_path):
+    """A planned sweep of DARC at beta 0 and 0.001 and TD3, 4 seeds: DARC's seeds 0-2 completed, seed 3 of
+    beta 0 failed and of beta 0.001 never started, TD3 seed 0 completed and seed 1 damaged (unreadable)."""
+    root = tmp_path / "runs" / "test"
+    _plan(root, [{"algo": "darc", "beta": "0,0.001", "seed": "range(4)"}, {"algo": "td3", "beta": "0",
+                                                                          "seed": "0,1"}])
+    for seed, (base, rdr) in enumerate(zip(DARC_BASE, DARC_RDR, strict=True)):
+        _run(root, "darc", 0.0, seed, base)
+        _run(root, "darc", 0.001, seed, rdr)
+    _run(root, "darc", 0.0, 3, None, status="failed", error="RuntimeError: out of memory\nmore")
+    _run(root, "td3", 0.0, 0, -30.0)
+    damaged = _run(root, "td3", 0.0, 1, -31.0)
+    (damaged / "result.json").write_bytes(b"\xff{not json")
+    return root
+
+
+def _page(root, out, *extra):
+    assert main(["report", str(root), "--out", str(out), "--reps", "200", *extra]) == 0
+    return (out / "README.md").read_text()
+
+
+def test_partly_finished_sweep_page(partial, tmp_path):
+    page = _page(partial, tmp_path / "page")
+    # the cell table: mean ± std, seeds completed of planned, the Welch mark against beta = 0, the paper's value
+    mean, std = np.mean(DARC_RDR), np.std(DARC_RDR, ddof=1)
+    row = next(line for line in page.splitlines() if line.startswith("| DARC + RDR, beta=0.001 |"))
+    assert f"| {mean:.3f} ± {std:.3f} |" in row and "| 3/4 (0-2) |" in row
+    assert f"{mean - np.mean(DARC_BASE):+.3f} [" in row and " ↑ " in row
+    assert f"(p = {welch_pvalue(DARC_RDR, DARC_BASE):.2g})" in row
+    assert "| -10.120 ± 0.752 (Table II) |" in row  # published_results: Ours+DARC on 2DNav-v2
+    assert "| DARC, beta=0 |" in page and "| 3/4 (0-2) | base |" in page
+    assert "| TD3, beta=0 | -30.000 | - | 1/2 (0) | base |" in page
+    # the reading says the direction, and the paper's
+    assert ("- DARC + RDR, beta=0.001: higher than its base beyond the CI" in page
+            and "The paper (Table II): -10.120 against -16.487, higher, the same direction." in page)
+    # nothing silently dropped: the failed run with its error and remedy, the job never started, the damaged run
+    assert "darc/nav2d_v2/beta0-n2/seed3`: failed (RuntimeError: out of memory) at step 500: read the error" in page
+    assert ("- not started: algo=darc beta=0.001 seed 3: `python launch.py -m experiment=test algo=darc beta=0.001` "
+            "runs it") in page
+    assert "td3/nav2d_v2/beta0-n1/seed1`: unreadable or damaged (" in page
+    # every cell's rerun command, from the plan
+    assert "| 2DNav-v2: TD3, beta=0 | `python launch.py -m experiment=test algo=td3 beta=0` |" in page
+    # what was run: the plan, the budget's share of the paper's, the cost
+    assert "`python launch.py -m experiment=test`, 10 jobs planned" in page
+    assert "1,000 environment steps per run (0.10% of the paper's 1,000,000-step protocol)" in page
+    assert "1 planned job not started; 1 unreadable or damaged" in page
+    # figures beside it, their numbers as CSV, and cells.csv
+    out = tmp_path / "page"
+    for stem in ("curves_nav2d_v2", "aggregate_iqm", "aggregate_improvement", "cells"):
+        assert (out / f"{stem}.csv").is_file()
+    assert "![Learning curves, 2DNav-v2](curves_nav2d_v2.png)" in page
+    cells = __import__("pandas").read_csv(out / "cells.csv")
+    darc = cells[(cells.algo == "darc") & (cells.beta == 0.001)].iloc[0]
+    assert (darc.completed, darc.planned, darc.paper_mean) == (3, 4, -10.120)
+
+
+def test_page_is_deterministic_and_its_figures_carry_no_date(partial, tmp_path):
+    first = _page(partial, tmp_path / "a")
+    png = (tmp_path / "a" / "curves_nav2d_v2.png").read_bytes()
+    assert b"tIME" not in png and b"Date" not in png and b"Software" not in png
+    assert _page(partial, tmp_path / "a") == first  # again, into the same folder
+    (tmp_path / "b").mkdir()
+    assert _page(partial, tmp_path / "b").replace("--out " + str(tmp_path / "b"), "") == \
+        first.replace("--out " + str(tmp_path / "a"), "")
+
+
+def test_one_seed_sweep_without_a_plan(tmp_path):
+    root = tmp_path / "runs" / "one"
+    for algo, beta, final in [("cal", 0.0, -14.0), ("cal", 0.001, -9.0)]:
+        _run(root, algo, beta, 0, final)
+    page = _page(root, tmp_path / "page")
+    assert ("| CAL + RDR, beta=0.001 | -9.000 | - | 1/1 found (0) | fewer than 2 seeds a side | -9.123 ± 0.607 "
+            "(Table II) |") in page
+    assert "No RDR cell has a base with two or more completed seeds on both sides." in page
+    # the rerun command comes from the run's own overrides
+    assert "| 2DNav-v2: CAL + RDR, beta=0.001 | `python launch.py algo=cal beta=0.001 experiment=test seed=0` |" in page
+    assert "Nothing: every planned run completed" in page
+
+
+def test_table2_preset(tmp_path):
+    """The paper's Table II preset expands to its 280 planned jobs; the cells present get the paper's values."""
+    preset = OmegaConf.load(CONF / "experiment" / "table2.yaml")
+    root = tmp_path / "runs" / "table2"
+    sweeper = OmegaConf.to_container(preset.hydra.sweeper)
+    _plan(root, sweeper["grids"], ("experiment=table2",), sweeper["params"])
+    for seed in range(5):
+        path = write_run(root, "tddr", "ant_nav", 0.001, seed, -20.0 + seed)
+        _overrides(path, env="ant_nav", seed=seed, algo="tddr", beta="0.001")
+    page = _page(root, tmp_path / "page")
+    assert "280 jobs planned" in page and "275 planned jobs not started" in page
+    assert "| TDDR + RDR, beta=0.001 | -18.000 ± 1.581 |" in page and "| 5/5 (0-4) | no base |" in page
+    assert "(Table II) |" in page
+
+
+def test_report_refuses_out_inside_a_run(partial):
+    run = next(partial.rglob("result.json")).parent
+    assert main(["report", str(partial), "--out", str(run / "page")]) == 1
+
+
+def test_publish_copies_records_not_weights_and_never_overwrites(tmp_path):
+    root = tmp_path / "runs" / "pub"
+    run = _run(root, "td3", 0.0, 0, -30.0)
+    (run / "agent.pt").write_bytes(b"weights")
+    record = json.loads((run / "result.json").read_text())
+    record["files"] = {"eval.csv": {}, "agent.pt": {}}
+    assert vouched_published(record) == ["eval.csv"]
+    dest = tmp_path / "published"
+    assert publish(root, dest) == 4  # result.json, eval.csv, train.csv, .hydra/overrides.yaml; no agent.pt
+    copied = dest / run.relative_to(root)
+    assert not (copied / "agent.pt").exists() and (copied / "eval.csv").read_bytes() == (run / "eval.csv").read_bytes()
+    assert publish(root, dest) == 0  # nothing new
+    (copied / "eval.csv").write_text("changed")
+    assert main(["publish", str(root), "--to", str(dest)]) == 1
+    assert (copied / "eval.csv").read_text() == "changed"
