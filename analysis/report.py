@@ -132,7 +132,7 @@ def _add_figures(report: Report, reps: int, seed: int) -> None:
 def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
     made, _, _ = curves.build_curves(runs, "return_mean", ["beta"], panel="algo", reps=reps, seed=seed)
     fig = curves.curves_figure(made, "return_mean", reps)
-    figures.add_subtitle(fig, env_label(env))
+    fig.suptitle(f"{env_label(env)}: {fig.get_suptitle()}", fontsize=10)
     ends = []
     for panel in dict.fromkeys(c.panel for c in made):
         ranked = sorted((c for c in made if c.panel == panel), key=lambda c: -c.mean[-1])

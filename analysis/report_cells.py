@@ -25,7 +25,7 @@ from analysis.tables import ALPHA
 
 CELL_KEYS = ("env", "algo", "beta", "n_actors")
 RESCORINGS = ("best_critic", "actor_mean")
-_ROMAN = {1: "I", 2: "II", 3: "III"}
+ROMAN = {1: "I", 2: "II", 3: "III"}
 
 
 @dataclass(frozen=True)
@@ -134,7 +134,7 @@ def _paper_value(cell: ReportCell) -> PaperValue | None:
     if rows.empty:
         return None
     row = rows.sort_values("table").iloc[0]
-    return PaperValue(_ROMAN[int(row.table)], float(row["mean"]), float(row["std"]))
+    return PaperValue(ROMAN[int(row.table)], float(row["mean"]), float(row["std"]))
 
 
 def _rescored(cell: ReportCell, ci: Estimate | None) -> dict[str, float]:

@@ -13,9 +13,10 @@ from collections.abc import Iterable
 import pandas as pd
 
 from analysis.grids import env_label
+from analysis.paper import published_frame
 from analysis.provenance import PAPER_STEPS, budget_line
 from analysis.report import Report, skipped_path
-from analysis.report_cells import ReportCell, significant
+from analysis.report_cells import ROMAN, ReportCell, significant
 from analysis.rescoring import POLICIES
 from analysis.stats import summarize
 from analysis.tables import ALPHA
@@ -35,7 +36,7 @@ DAMAGED_REMEDY = ("restore the files from where they were copied; or move the di
 
 
 def render(report: Report) -> str:
-    sections = [_header(report), _what_was_run(report), *_task_sections(report), _figures(report),
+    sections = [_header(report), _summary(report), _what_was_run(report), *_task_sections(report), _figures(report),
                 _per_actor(report), _commands(report), _left_out(report)]
     return "\n\n".join(s.rstrip("\n") for s in sections if s) + "\n"
 
@@ -47,6 +48,29 @@ def _header(report: Report) -> str:
             f"Made by `python -m analysis report {roots} --out {report.out.as_posix()}` from the run records under "
             f"{', '.join(f'`{r}`' for r in report.roots)}. Every number is recomputed from those records "
             "(result.json, eval.csv), and the same records give this page byte for byte.")
+
+
+def _summary(report: Report) -> str:
+    """The page in a few lines: per task, how many RDR cells differ from their base beyond the CI and which way,
+    what the paper's tables hold for the task, and the budget against the paper's."""
+    lines = ["## Summary", ""]
+    frame = published_frame()
+    for env in dict.fromkeys(c.env for c in report.cells):
+        compared = [c for c in report.cells if c.env == env and c.comparison is not None]
+        beyond = [c for c in compared if c.comparison.beyond_ci]
+        ways = Counter(c.comparison.direction for c in beyond)
+        text = (f"- {env_label(env)}: {len(beyond)} of {plural(len(compared), 'RDR cell')} with a base differ from "
+                "it beyond the 95% CI" + (f" ({', '.join(f'{n} {w}' for w, n in sorted(ways.items()))})"
+                                          if beyond else ""))
+        tables = sorted(set(frame[frame.env == env].table))
+        text += (f"; the paper reports this task in Table {', '.join(ROMAN[t] for t in tables)}" if tables else
+                 "; the paper's tables do not report this task")
+        lines.append(text + ".")
+    steps = sorted({r.total_steps for r in report.runset.runs})
+    if steps and steps != [PAPER_STEPS]:
+        lines.append(f"- Budget: {', '.join(f'{s:,}' for s in steps)} environment steps per run, "
+                     f"{max(steps) / PAPER_STEPS:.0%} of the paper's {PAPER_STEPS:,}: compare directions, not levels.")
+    return "\n".join(lines)
 
 
 def seed_ranges(seeds: Iterable[int]) -> str:

@@ -1,0 +1,6 @@
+- algo=td3
+- beta=0
+- seed=2
+- experiment=reference
+- launcher=local
+- progress=False
