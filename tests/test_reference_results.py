@@ -59,3 +59,20 @@ def test_a_committed_run_trained_again_gives_its_returns_bit_for_bit(tmp_path):
     assert again.relative_to(tmp_path) == RERUN_CELL.relative_to(RECORDS)
     pd.testing.assert_frame_equal(_returns(again), _returns(RERUN_CELL))
     assert json.loads((again / "result.json").read_text())["final_return"] == committed["final_return"]
+
+
+def test_reference_preset_is_the_published_sweep_and_a_cell_command_runs_that_cell():
+    from analysis.sweep_plan import read_plans
+
+    (plan,) = read_plans([RECORDS])
+    assert plan.command == ("experiment=reference", "launcher=local", "progress=false")
+    cells = plan.seeds()
+    assert len(plan.jobs) == 50 and all(seeds == ["0", "1", "2", "3", "4"] for seeds in cells.values())
+    assert {tuple(dict(cell).values()) for cell in cells} == {
+        *((algo, beta) for algo in ("darc", "cal") for beta in ("0", "0.0001", "0.001", "0.01")),
+        ("td3", "0"), ("sac", "0")}
+    command = plan.rerun_command((("algo", "darc"), ("beta", "0.001"))).split()[2:]  # after "python launch.py"
+    dry = subprocess.run([sys.executable, "launch.py", *command, "hydra.sweeper.dry_run=true", "run_root=unused"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True).stdout
+    jobs = [line for line in dry.splitlines() if "/nav2d_v2/" in line]
+    assert dry.startswith("dry run: 5 jobs") and all("/demo/darc/nav2d_v2/beta0.001-n2/seed" in j for j in jobs)

@@ -8,7 +8,7 @@ import pytest
 import yaml
 from helpers import CONF
 from omegaconf import OmegaConf
-from synthetic_runs import seed_values, write_run
+from synthetic_runs import curve, seed_values, write_run
 
 from analysis.cli import main
 from analysis.publish import publish, vouched_published
@@ -151,3 +151,18 @@ def test_publish_copies_records_not_weights_and_never_overwrites(tmp_path):
     (copied / "eval.csv").write_text("changed")
     assert main(["publish", str(root), "--to", str(dest)]) == 1
     assert (copied / "eval.csv").read_text() == "changed"
+
+
+def test_per_actor_scores_shown_where_a_rescoring_leaves_the_rules_interval(tmp_path):
+    """Actor 0 alone scores 5 above the rule at every evaluation and its critic rates it higher: best_critic's mean
+    lies outside the rule's CI and is shown; actor_mean (the rule + 2.5) too; the reported number stays the rule's."""
+    root = tmp_path / "runs" / "actors"
+    for seed, final in enumerate(DARC_BASE):
+        rule = curve(final)
+        _run(root, "darc", 0.0, seed, final, columns={
+            "actor0_return_mean": rule + 5.0, "actor1_return_mean": rule, "actor0_q": 2.0, "actor1_q": 1.0})
+    page = _page(root, tmp_path / "page")
+    mean = np.mean(DARC_BASE)
+    assert f"| DARC, beta=0 | {mean:.3f} ± " in page
+    assert "| `best_critic`: the best actor by its critic" in page and f"| {mean + 5:.3f} |" in page
+    assert f"| `actor_mean`: each actor alone, the mean over the actors | {mean + 2.5:.3f} |" in page
