@@ -40,6 +40,15 @@ class Shown:
     reading: str
 
 
+@dataclass(frozen=True)
+class Placement:
+    """Where a run directory sits in its sweep's plan: the plan, its cell there, and that cell's planned seeds."""
+
+    plan: SweepPlan
+    cell: JobKey
+    seeds: tuple[str, ...]
+
+
 @dataclass
 class Report:
     roots: tuple[str, ...]
@@ -48,8 +57,8 @@ class Report:
     plans: list[SweepPlan]
     cells: list[ReportCell]
     provenance: Provenance
-    commands: dict[int, str]
-    """id() of a cell -> the command that reruns it."""
+    commands: dict[tuple, str]
+    """ReportCell.key -> the command that reruns the cell."""
     not_started: list[tuple[SweepPlan, JobKey, list[str]]]
     """Planned jobs with no run directory: the plan, the cell's values, its seeds not started."""
     reps: int = aggregate.REPS
@@ -66,30 +75,39 @@ class Report:
 def build_report(roots: Sequence[str], out: Path, runset: RunSet, reps: int = aggregate.REPS,
                  seed: int = aggregate.SEED) -> Report:
     plans = read_plans([Path(r) for r in roots])
-    placed = {id(run): _placement(run, plans) for run in runset.runs}
-    planned = {key: tuple(int(s) for s in seeds) for key, (_, _, seeds) in placed.items() if seeds is not None}
+    places = [r.path for r in runset.runs] + [skipped_path(line) for line in runset.skipped]
+    placed = {path: where for path in places if (where := _placement(path, plans)) is not None}
+    planned = {path: tuple(map(int, where.seeds)) for path, where in placed.items()}
     cells = build_cells(runset.runs, planned, reps, seed)
     report = Report(tuple(roots), out, runset, plans, cells, provenance(runset.runs),
-                    {id(cell): _command(cell, placed) for cell in cells},
-                    _not_started(plans, runset, placed), reps, seed)
+                    {cell.key: _command(cell, placed) for cell in cells}, _not_started(plans, placed), reps, seed)
     _add_figures(report, reps, seed)
     return report
 
 
-def _placement(run: Run, plans: Sequence[SweepPlan]) -> tuple[SweepPlan | None, JobKey | None, list[str] | None]:
-    """The run's plan, its cell there and that cell's planned seeds (Nones for a run outside every plan)."""
-    plan, overrides = plan_of(run.path, plans), run_overrides(run.path)
+def skipped_path(line: str) -> Path:
+    """The run directory a RunSet.skipped line names (it starts with "PATH: ")."""
+    return Path(line.partition(": ")[0])
+
+
+def _placement(run_dir: Path, plans: Sequence[SweepPlan]) -> Placement | None:
+    """The run's place in the plan whose folder holds it; None for a run outside every plan (or without the
+    overrides it was launched with, or with overrides no planned job has)."""
+    plan, overrides = plan_of(run_dir, plans), run_overrides(run_dir)
     if plan is None or overrides is None:
-        return None, None, None
-    key = plan.cell_of(overrides)
-    return plan, key, plan.seeds().get(key)
+        return None
+    cell = plan.cell_of(overrides)
+    seeds = plan.seeds().get(cell)
+    if seeds is None or overrides.get("seed", "") not in seeds:
+        return None
+    return Placement(plan, cell, tuple(seeds))
 
 
-def _command(cell: ReportCell, placed: dict) -> str:
+def _command(cell: ReportCell, placed: dict[Path, Placement]) -> str:
     """The cell's rerun command: its plan's, or one built from its runs' own overrides."""
-    plan, key, seeds = placed[id(cell.runs[0])]
-    if plan is not None and seeds is not None:
-        return plan.rerun_command(key)
+    where = placed.get(cell.runs[0].path)
+    if where is not None:
+        return where.plan.rerun_command(where.cell)
     overrides = run_overrides(cell.runs[0].path)
     if overrides is None:
         return "(no .hydra/overrides.yaml: the launch command is not recorded)"
@@ -98,20 +116,10 @@ def _command(cell: ReportCell, placed: dict) -> str:
     return " ".join(["python launch.py", *(["-m"] if len(cell.runs) > 1 else []), *line])
 
 
-def skipped_path(line: str) -> Path:
-    """The run directory a RunSet.skipped line names (it starts with "PATH: ")."""
-    return Path(line.partition(": ")[0])
-
-
-def _not_started(plans: Sequence[SweepPlan], runset: RunSet, placed: dict) -> list[tuple[SweepPlan, JobKey,
-                                                                                           list[str]]]:
+def _not_started(plans: Sequence[SweepPlan], placed: dict[Path, Placement]) -> list[tuple[SweepPlan, JobKey,
+                                                                                          list[str]]]:
     """The planned jobs with no run directory at all (an unreadable one counts as started: it is listed apart)."""
-    started = {(id(placed[id(r)][0]), placed[id(r)][1], str(r.seed)) for r in runset.runs
-               if placed[id(r)][0] is not None}
-    for path in map(skipped_path, runset.skipped):
-        plan, overrides = plan_of(path, plans), run_overrides(path)
-        if plan is not None and overrides is not None:
-            started.add((id(plan), plan.cell_of(overrides), overrides.get("seed", "")))
+    started = {(id(where.plan), where.cell, run_overrides(path).get("seed", "")) for path, where in placed.items()}
     return [(plan, key, left) for plan in plans for key, seeds in plan.seeds().items()
             if (left := [s for s in seeds if (id(plan), key, s) not in started])]
 

@@ -9,8 +9,9 @@ cell) excludes zero; the Welch mark is the same comparison as the paper's tables
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -70,6 +71,10 @@ class ReportCell:
     """The mean final return under each re-scoring policy that differs from the rule's beyond its interval."""
 
     @property
+    def key(self) -> tuple:
+        return (self.env, self.algo, self.beta, self.n_actors, self.extra)
+
+    @property
     def finals(self) -> np.ndarray:
         return np.array([r.final_return for r in self.runs if r.status == "completed"], dtype=float)
 
@@ -90,22 +95,22 @@ class ReportCell:
         return ", ".join(parts + ([self.extra] if self.extra else []))
 
 
-def build_cells(runs: Sequence[Run], planned: dict[int, tuple[int, ...]] | None = None,
+def build_cells(runs: Sequence[Run], planned: Mapping[Path, tuple[int, ...]] | None = None,
                 reps: int = REPS, seed: int = SEED) -> list[ReportCell]:
-    """Every cell of ``runs``, with its base, comparison and the paper's value. ``planned`` maps id() of a run to
-    the seeds its cell's plan holds."""
+    """Every cell of ``runs``, with its base, comparison and the paper's value. ``planned`` maps a run's directory
+    to the seeds its cell's plan holds."""
     grouping = group_runs(runs, CELL_KEYS)
     cells = []
     for values, cell_runs in grouping.groups.items():
         env, algo, beta, n_actors, *rest = values
         extra = ", ".join(f"{k}={label_value(v)}" for k, v in zip(grouping.added, rest, strict=True))
         ordered = tuple(sorted(cell_runs, key=lambda r: r.seed))
-        plan = next((planned[id(r)] for r in ordered if planned and id(r) in planned), None)
+        plan = next((planned[r.path] for r in ordered if planned and r.path in planned), None)
         cell = ReportCell(env, algo, float(beta), int(n_actors), extra, ordered, None, plan)
         ci = _mean_interval(cell.finals, reps, seed)
         cells.append(replace(cell, ci=ci, paper=_paper_value(cell), rescored=_rescored(cell, ci)))
-    by_place = {(c.env, c.algo, c.n_actors, c.extra, c.beta): c for c in cells}
-    return [_with_base(c, by_place.get((c.env, c.algo, c.n_actors, c.extra, 0.0)), reps, seed) for c in cells]
+    by_key = {c.key: c for c in cells}
+    return [_with_base(c, by_key.get((c.env, c.algo, 0.0, c.n_actors, c.extra)), reps, seed) for c in cells]
 
 
 def _mean_interval(values: np.ndarray, reps: int, seed: int) -> Estimate | None:

@@ -230,7 +230,7 @@ def _commands(report: Report) -> str:
     lines = ["## Rerun commands", "", "From the repository root. A completed run is skipped by its own command; add "
              "`run_root=DIR` to train it again elsewhere and compare (seed=N for one seed).", "",
              "| cell | command |", "|---|---|"]
-    lines += [f"| {env_label(c.env)}: {c.name} | `{report.commands[id(c)]}` |" for c in report.cells]
+    lines += [f"| {env_label(c.env)}: {c.name} | `{report.commands[c.key]}` |" for c in report.cells]
     return "\n".join(lines)
 
 
@@ -272,5 +272,5 @@ def cells_frame(report: Report) -> pd.DataFrame:
                      "paper_table": cell.paper.table if cell.paper else None,
                      "paper_mean": cell.paper.mean if cell.paper else None,
                      "paper_std": cell.paper.std if cell.paper else None,
-                     "command": report.commands[id(cell)]})
+                     "command": report.commands[cell.key]})
     return pd.DataFrame(rows)
