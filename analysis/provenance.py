@@ -75,11 +75,16 @@ def provenance(runs: Sequence[Run]) -> Provenance:
     return Provenance(commits, versions, machines, slurm, attempts, seconds / 3600, estimate)
 
 
+def paper_share(steps: int) -> str:
+    """A budget as a percentage of the paper's, to the digits that matter: 1%, 0.1%, 20%."""
+    return f"{100 * steps / PAPER_STEPS:.3g}%"
+
+
 def budget_line(budget: dict) -> str:
     """The budget, and what fraction of the paper's protocol it is."""
     steps = int(budget["total_steps"])
-    share = steps / PAPER_STEPS
-    fraction = "the paper's protocol" if share == 1 else f"{share:.2%} of the paper's {PAPER_STEPS:,}-step protocol"
+    fraction = "the paper's protocol" if steps == PAPER_STEPS else \
+        f"{paper_share(steps)} of the paper's {PAPER_STEPS:,}-step protocol"
     return (f"`{budget.get('name', '?')}`: {steps:,} environment steps per run ({fraction}); an evaluation of "
             f"{budget.get('eval_episodes', '?')} episodes every {int(budget.get('eval_every', 0)):,} steps; the final "
             f"return is the mean evaluation return after step {steps - int(budget.get('final_window', steps)):,}")

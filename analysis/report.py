@@ -155,7 +155,7 @@ def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
 
 def _aggregate(runs: list[Run], reps: int, seed: int) -> list[Shown]:
     """The aggregate figures (IQM, P(RDR > base))."""
-    scoreset, _ = scores.sweep_scores(runs, ["algo", "beta", "n_actors"], "env", "minmax", "beta=0")
+    scoreset, _ = scores.sweep_scores(runs, ["algo", "beta"], "env", "minmax", "beta=0")
     intervals = aggregate.interval_estimates(scoreset, reps, seed)
     caption = aggregate_figures.interval_caption(reps, aggregate.one_run_per_task(scoreset), len(scoreset.scores))
     iqm = intervals[intervals["statistic"] == "IQM"].sort_values("value", ascending=False)
@@ -164,7 +164,7 @@ def _aggregate(runs: list[Run], reps: int, seed: int) -> list[Shown]:
         intervals, f"Aggregate scores: {caption}"), intervals,
         f"Scores are the {scoreset.normalisation}. The highest IQM is {top['method']}: {top['value']:.3f} "
         f"[{top['low']:.3f}, {top['high']:.3f}].")]
-    results = aggregate.pair_aggregates(scoreset, reps, seed)
+    results = aggregate.pair_aggregates(scoreset, reps, seed, label=lambda ours, base: f"{ours} > beta=0")
     if not results:
         raise scores.ScoreError("no RDR cell has a completed beta = 0 base on a common task")
     pooled = results[-1]
@@ -186,7 +186,8 @@ def _mechanism(runs: list[Run], reps: int, seed: int) -> list[Shown]:
     parts = []
     for (algo, env), values in sorted(last.items()):
         if 0.0 in values and beta in values:
-            parts.append(f"{algo} on {env_label(env)} {values[0.0]:.3f} at beta = 0, {values[beta]:.3f} with RDR")
+            parts.append(f"{algo_label(algo)} on {env_label(env)} {values[0.0]:.3f} at beta = 0, {values[beta]:.3f} "
+                         "with RDR")
     reading = (f"RDR at beta = {beta:g} against its base. Mean phi cosine between the actors at the last "
                f"evaluation: {'; '.join(parts) or 'no cell has both'}.")
     frame = pd.DataFrame([{"algo": a, "env": e, "beta": b, "phi_cosine_last": v}

@@ -14,7 +14,7 @@ import pandas as pd
 
 from analysis.grids import env_label
 from analysis.paper import published_frame
-from analysis.provenance import PAPER_STEPS, budget_line
+from analysis.provenance import PAPER_STEPS, budget_line, paper_share
 from analysis.report import Report, skipped_path
 from analysis.report_cells import ROMAN, ReportCell, significant
 from analysis.rescoring import POLICIES
@@ -69,7 +69,7 @@ def _summary(report: Report) -> str:
     steps = sorted({r.total_steps for r in report.runset.runs})
     if steps and steps != [PAPER_STEPS]:
         lines.append(f"- Budget: {', '.join(f'{s:,}' for s in steps)} environment steps per run, "
-                     f"{max(steps) / PAPER_STEPS:.0%} of the paper's {PAPER_STEPS:,}: compare directions, not levels.")
+                     f"{paper_share(max(steps))} of the paper's {PAPER_STEPS:,}: compare directions, not levels.")
     return "\n".join(lines)
 
 

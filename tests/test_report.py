@@ -81,7 +81,7 @@ def test_partly_finished_sweep_page(partial, tmp_path):
     assert "| 2DNav-v2: TD3, beta=0 | `python launch.py -m experiment=test algo=td3 beta=0` |" in page
     # what was run: the plan, the budget's share of the paper's, the cost
     assert "`python launch.py -m experiment=test`, 10 jobs planned" in page
-    assert "1,000 environment steps per run (0.10% of the paper's 1,000,000-step protocol)" in page
+    assert "1,000 environment steps per run (0.1% of the paper's 1,000,000-step protocol)" in page
     assert "1 planned job not started; 1 unreadable or damaged" in page
     # figures beside it, their numbers as CSV, and cells.csv
     out = tmp_path / "page"

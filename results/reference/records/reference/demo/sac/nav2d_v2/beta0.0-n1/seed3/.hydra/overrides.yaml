@@ -1,0 +1,6 @@
+- algo=sac
+- beta=0
+- seed=3
+- experiment=reference
+- launcher=local
+- progress=False
