@@ -125,16 +125,18 @@ def _not_started(plans: Sequence[SweepPlan], placed: dict[Path, Placement]) -> l
 
 
 def _add_figures(report: Report, reps: int, seed: int) -> None:
-    """Per task the learning curves, then the aggregate and the mechanism figure; a figure the runs cannot give
+    """Per task the learning curves, then the aggregate and the mechanism figures; a figure the runs cannot give
     becomes a note saying why."""
     done = [r for r in report.runset.runs if r.status == "completed"]
     for env in sorted({r.env for r in done}):
         report.shown.append(_curves(env, [r for r in done if r.env == env], reps, seed))
-    for draw in (_aggregate, _mechanism):
+    for what, draw in (("The aggregate scores", lambda: _iqm(done, reps, seed)),
+                       ("The probability of improvement", lambda: _improvement(done, reps, seed)),
+                       ("The mechanism figure", lambda: _mechanism(done))):
         try:
-            report.shown.extend(draw(done, reps, seed))
+            report.shown.append(draw())
         except (scores.ScoreError, GridMismatchError, MixedCellError, curves.NoCurvesError) as err:
-            report.notes.append(f"{draw.__doc__.splitlines()[0].rstrip('.')}: not drawn: {err}")
+            report.notes.append(f"{what}: not drawn: {err}")
 
 
 def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
@@ -153,32 +155,40 @@ def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
     return Shown(f"curves_{env}", f"Learning curves, {env_label(env)}", fig, curves.curves_frame(made), reading)
 
 
-def _aggregate(runs: list[Run], reps: int, seed: int) -> list[Shown]:
-    """The aggregate figures (IQM, P(RDR > base))."""
-    scoreset, _ = scores.sweep_scores(runs, ["algo", "beta"], "env", "minmax", "beta=0")
+_METHOD_KEYS = ["algo", "beta"]  # n_actors and any other differing key are added by the grouping
+
+
+def _iqm(runs: list[Run], reps: int, seed: int) -> Shown:
+    scoreset, _ = scores.sweep_scores(runs, _METHOD_KEYS, "env", "minmax")
     intervals = aggregate.interval_estimates(scoreset, reps, seed)
     caption = aggregate_figures.interval_caption(reps, aggregate.one_run_per_task(scoreset), len(scoreset.scores))
-    iqm = intervals[intervals["statistic"] == "IQM"].sort_values("value", ascending=False)
-    top = iqm.iloc[0]
-    shown = [Shown("aggregate_iqm", "Aggregate scores", aggregate_figures.intervals_figure(
+    top = intervals[intervals["statistic"] == "IQM"].sort_values("value", ascending=False).iloc[0]
+    return Shown("aggregate_iqm", "Aggregate scores", aggregate_figures.intervals_figure(
         intervals, f"Aggregate scores: {caption}"), intervals,
         f"Scores are the {scoreset.normalisation}. The highest IQM is {top['method']}: {top['value']:.3f} "
-        f"[{top['low']:.3f}, {top['high']:.3f}].")]
+        f"[{top['low']:.3f}, {top['high']:.3f}].")
+
+
+def _improvement(runs: list[Run], reps: int, seed: int) -> Shown:
+    scoreset, _ = scores.sweep_scores(runs, _METHOD_KEYS, "env", "minmax", "beta=0")
     results = aggregate.pair_aggregates(scoreset, reps, seed, label=lambda ours, base: f"{ours} > beta=0")
     if not results:
         raise scores.ScoreError("no RDR cell has a completed beta = 0 base on a common task")
+    if len(results) == 2:  # one pair: its "all" row would repeat it
+        results = results[:1]
     pooled = results[-1]
+    caption = aggregate_figures.interval_caption(reps, [r.label for r in results if r.one_run_per_task], len(results))
     above = "above 0.5 beyond its interval" if pooled.improvement.low > 0.5 else \
         "below 0.5 beyond its interval" if pooled.improvement.high < 0.5 else "an interval that includes 0.5"
-    shown.append(Shown("aggregate_improvement", "Probability of improvement", aggregate_figures.improvement_figure(
+    over = "the one RDR cell with a base" if len(results) == 1 else f"the {len(results) - 1} RDR cells with a base"
+    return Shown("aggregate_improvement", "Probability of improvement", aggregate_figures.improvement_figure(
         results, f"P(RDR > its beta = 0 base): {caption}"), aggregate_figures.improvement_frame(results),
-        f"Pooled over the {len(results) - 1 if len(results) > 1 else 1} RDR cells with a base, P(RDR > base) = "
-        f"{pooled.improvement.value:.3f} [{pooled.improvement.low:.3f}, {pooled.improvement.high:.3f}]: {above}."))
-    return shown
+        f"Pooled over {over}, P(RDR > base) = {pooled.improvement.value:.3f} [{pooled.improvement.low:.3f}, "
+        f"{pooled.improvement.high:.3f}]: {above}.")
 
 
-def _mechanism(runs: list[Run], reps: int, seed: int) -> list[Shown]:
-    """The mechanism figure (phi cosine, dead units, unit overlap)."""
+def _mechanism(runs: list[Run]) -> Shown:
+    """Phi cosine, dead units and unit overlap over training, RDR against its base."""
     betas = sorted({r.beta for r in runs if r.beta > 0 and r.n_actors > 1})
     beta = RDR_BETA if RDR_BETA in betas else (betas[0] if betas else RDR_BETA)
     fig = figures.mechanism_curves(runs, beta)
@@ -192,7 +202,7 @@ def _mechanism(runs: list[Run], reps: int, seed: int) -> list[Shown]:
                f"evaluation: {'; '.join(parts) or 'no cell has both'}.")
     frame = pd.DataFrame([{"algo": a, "env": e, "beta": b, "phi_cosine_last": v}
                           for (a, e), values in sorted(last.items()) for b, v in sorted(values.items())])
-    return [Shown("mechanism", "What RDR does to the actors", fig, frame, reading)]
+    return Shown("mechanism", "What RDR does to the actors", fig, frame, reading)
 
 
 def _last_values(runs: list[Run], column: str) -> dict[tuple[str, str], dict[float, float]]:

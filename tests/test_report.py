@@ -129,6 +129,11 @@ def test_table2_preset(tmp_path):
     assert "280 jobs planned" in page and "275 planned jobs not started" in page
     assert "| TDDR + RDR, beta=0.001 | -18.000 ± 1.581 |" in page and "| 5/5 (0-4) | no base |" in page
     assert "(Table II) |" in page
+    # a figure the runs cannot give is a line saying why; the others are still drawn
+    assert "![Aggregate scores](aggregate_iqm.png)" in page
+    assert "The probability of improvement: not drawn: --baseline 'beta=0': no other method" in page
+    assert "The mechanism figure: not drawn: no multi-actor run (at the paper's actor count) has logged " \
+        "unit_overlap" in page
 
 
 def test_report_refuses_out_inside_a_run(partial):
