@@ -170,10 +170,14 @@ def _iqm(runs: list[Run], reps: int, seed: int) -> Shown:
 
 
 def _improvement(runs: list[Run], reps: int, seed: int) -> Shown:
-    scoreset, _ = scores.sweep_scores(runs, _METHOD_KEYS, "env", "minmax", "beta=0")
+    lacking = scores.ScoreError("no RDR cell has a completed beta = 0 base on a common task")
+    try:
+        scoreset, _ = scores.sweep_scores(runs, _METHOD_KEYS, "env", "minmax", "beta=0")
+    except scores.ScoreError as err:  # its text names the figure command's --baseline option
+        raise lacking from err
     results = aggregate.pair_aggregates(scoreset, reps, seed, label=lambda ours, base: f"{ours} > beta=0")
     if not results:
-        raise scores.ScoreError("no RDR cell has a completed beta = 0 base on a common task")
+        raise lacking
     if len(results) == 2:  # one pair: its "all" row would repeat it
         results = results[:1]
     pooled = results[-1]

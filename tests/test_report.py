@@ -131,7 +131,7 @@ def test_table2_preset(tmp_path):
     assert "(Table II) |" in page
     # a figure the runs cannot give is a line saying why; the others are still drawn
     assert "![Aggregate scores](aggregate_iqm.png)" in page
-    assert "The probability of improvement: not drawn: --baseline 'beta=0': no other method" in page
+    assert "The probability of improvement: not drawn: no RDR cell has a completed beta = 0 base" in page
     assert "The mechanism figure: not drawn: no multi-actor run (at the paper's actor count) has logged " \
         "unit_overlap" in page
 
