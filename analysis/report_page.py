@@ -59,9 +59,12 @@ def _summary(report: Report) -> str:
         compared = [c for c in report.cells if c.env == env and c.comparison is not None]
         beyond = [c for c in compared if c.comparison.beyond_ci]
         ways = Counter(c.comparison.direction for c in beyond)
-        text = (f"- {env_label(env)}: {len(beyond)} of {plural(len(compared), 'RDR cell')} with a base differ from "
-                "it beyond the 95% CI" + (f" ({', '.join(f'{n} {w}' for w, n in sorted(ways.items()))})"
-                                          if beyond else ""))
+        if compared:
+            text = (f"- {env_label(env)}: {len(beyond)} of {plural(len(compared), 'RDR cell')} with a base differ "
+                    "from it beyond the 95% CI" + (f" ({', '.join(f'{n} {w}' for w, n in sorted(ways.items()))})"
+                                                   if beyond else ""))
+        else:
+            text = f"- {env_label(env)}: no RDR cell and its base have two completed seeds each yet"
         tables = sorted(set(frame[frame.env == env].table))
         text += (f"; the paper reports this task in Table {', '.join(ROMAN[t] for t in tables)}" if tables else
                  "; the paper's tables do not report this task")
