@@ -11,8 +11,10 @@ from omegaconf import OmegaConf
 from synthetic_runs import curve, seed_values, write_run
 
 from analysis.cli import main
+from analysis.grids import N_SEEDS, TABLES
 from analysis.publish import publish, vouched_published
 from analysis.stats import welch_pvalue
+from analysis.sweep_plan import read_plans
 
 DARC_BASE, DARC_RDR = seed_values(-16.0, 0.5, 3), seed_values(-10.0, 0.5, 3)
 
@@ -116,24 +118,33 @@ def test_one_seed_sweep_without_a_plan(tmp_path):
     assert "Nothing: every planned run completed" in page
 
 
-def test_table2_preset(tmp_path):
-    """The paper's Table II preset expands to its 280 planned jobs; the cells present get the paper's values."""
-    preset = OmegaConf.load(CONF / "experiment" / "table2.yaml")
-    root = tmp_path / "runs" / "table2"
+@pytest.mark.parametrize("number", [1, 2, 3])
+def test_paper_presets(tmp_path, number):
+    """Each paper preset's plan expands to its table's cells x 5 seeds; the first planned cell, run, gets the
+    paper's value of that table."""
+    preset = OmegaConf.load(CONF / "experiment" / f"table{number}.yaml")
+    root = tmp_path / "runs" / f"table{number}"
     sweeper = OmegaConf.to_container(preset.hydra.sweeper)
-    _plan(root, sweeper["grids"], ("experiment=table2",), sweeper["params"])
-    for seed in range(5):
-        path = write_run(root, "tddr", "ant_nav", 0.001, seed, -20.0 + seed)
-        _overrides(path, env="ant_nav", seed=seed, algo="tddr", beta="0.001")
+    _plan(root, sweeper.get("grids"), (f"experiment=table{number}",), sweeper["params"])
+    (plan,) = read_plans([root])
+    first = plan.jobs[0]
+    cell = [job for job in plan.jobs if all(job[k] == first[k] for k in job if k != "seed")]
+    for job in cell:
+        path = write_run(root, first["algo"], first["env"], float(first["beta"]), int(job["seed"]),
+                         -20.0 + int(job["seed"]))
+        _overrides(path, **job)
     page = _page(root, tmp_path / "page")
-    assert "280 jobs planned" in page and "275 planned jobs not started" in page
-    assert "| TDDR + RDR, beta=0.001 | -18.000 ± 1.581 |" in page and "| 5/5 (0-4) | no base |" in page
-    assert "(Table II) |" in page
-    # a figure the runs cannot give is a line saying why; the others are still drawn
-    assert "![Aggregate scores](aggregate_iqm.png)" in page
-    assert "The probability of improvement: not drawn: no RDR cell has a completed beta = 0 base" in page
-    assert "The mechanism figure: not drawn: no multi-actor run (at the paper's actor count) has logged " \
-        "unit_overlap" in page
+    planned = len(TABLES[number].cells()) * N_SEEDS
+    assert len(plan.jobs) == planned and f"{planned} jobs planned" in page
+    assert f"{planned - N_SEEDS} planned jobs not started" in page
+    row = next(line for line in page.splitlines() if line.startswith("| ") and "| -18.000 ± 1.581 |" in line)
+    assert "| 5/5 (0-4) |" in row and f"(Table {'I' * number}) |" in row
+    if number == 2:  # TDDR + RDR alone: no base, no mechanism columns in synthetic runs
+        # a figure the runs cannot give is a line saying why; the others are still drawn
+        assert "![Aggregate scores](aggregate_iqm.png)" in page
+        assert "The probability of improvement: not drawn: no RDR cell has a completed beta = 0 base" in page
+        assert "The mechanism figure: not drawn: no multi-actor run (at the paper's actor count) has logged " \
+            "unit_overlap" in page
 
 
 def test_report_refuses_out_inside_a_run(partial):
