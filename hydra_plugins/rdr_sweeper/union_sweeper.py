@@ -37,7 +37,6 @@ from typing import Any, Optional
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
-from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
 
 
@@ -63,6 +62,8 @@ class UnionSweeper(BasicSweeper):
 
     def expand(self, arguments: list[str]) -> list[list[str]]:
         """The override lists of every job, in grid order, without repeats."""
+        from rdr.sweep_grids import union_jobs
+
         return union_jobs(self.params, self.grids, arguments, self.hydra_context.config_loader)
 
     def sweep(self, arguments: list[str]):
@@ -126,21 +127,6 @@ class UnionSweeper(BasicSweeper):
 
     def split_arguments(self, overrides, max_batch_size):  # called by BasicSweeper.sweep in place of its own
         return list(self.split_overrides_to_chunks(self._jobs, max_batch_size)) if self._jobs else []
-
-
-def union_jobs(params: Any, grids: Any, arguments: list[str], config_loader: Any = None) -> list[list[str]]:
-    """The override lists of every job of ``params`` x each grid, then the command line's ``arguments``, in grid
-    order, without repeats. Also how analysis reads a finished sweep's plan back from its multirun.yaml."""
-    parser = OverridesParser.create(config_loader=config_loader)
-    jobs, seen = [], set()
-    for grid in [dict(g) for g in grids or []] or [{}]:
-        lines = [f"{key}={value}" for key, value in {**dict(params or {}), **grid}.items()] + list(arguments)
-        (batch,) = BasicSweeper.split_arguments(parser.parse_overrides(lines), None)
-        for job in batch:
-            if frozenset(job) not in seen:
-                seen.add(frozenset(job))
-                jobs.append(job)
-    return jobs
 
 
 @contextmanager
