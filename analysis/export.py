@@ -12,16 +12,20 @@ nothing. Unfinished runs are left out: they resume, with the logger on their com
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from analysis.runs import RunSet
-from rdr import tracking
+from rdr import hydra_overrides, tracking
 from rdr.config import Config, LoggerConfig
+from rdr.records import RESULT
 from rdr.wording import plural
 
 EXPORTED = ("completed", "pruned")  # the statuses of runs that will not train again
@@ -44,16 +48,25 @@ def take_overrides(args: argparse.Namespace) -> None:
         raise ExportError("give the sweep roots or run directories to export")
 
 
+@dataclass
+class LoggerOnly:
+    """A primary config of the logger group alone, typed as Config types it: composing it needs no algorithm's
+    schema, so export never imports the algorithms. Its default is replaced: take_overrides requires logger=."""
+
+    defaults: list[Any] = field(default_factory=lambda: ["_self_", {"logger": ["csv"]}])
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+
+
 def compose_logger(overrides: list[str]) -> LoggerConfig:
-    """The logger group composed from conf/ with these overrides, as a launch composes it."""
+    """The logger group composed from conf/logger/ with these overrides, as a launch composes it."""
     from hydra import compose, initialize_config_module
+    from hydra.core.config_store import ConfigStore
 
-    import rdr.hydra_config
-
-    rdr.hydra_config.register()
+    ConfigStore.instance().store(name="rdr_export_logger", node=LoggerOnly)
+    hydra_overrides.install()
     try:
         with initialize_config_module("rdr_conf", version_base="1.3"):
-            logger = OmegaConf.to_object(compose("config", overrides=overrides)).logger
+            logger = OmegaConf.to_object(compose("rdr_export_logger", overrides=overrides)).logger
     except (HydraException, OmegaConfBaseException) as err:
         raise ExportError(f"{' '.join(overrides)}: {err}") from None
     if not tracking.selected_backends(logger):
@@ -64,10 +77,13 @@ def compose_logger(overrides: list[str]) -> LoggerConfig:
 
 def run_config(run_dir: Path, logger: LoggerConfig) -> Config:
     """The run's stored config with this logger, its run root the folder that holds its sweep directory (so the
-    backends find what a live run of it would have written: the W&B id, the MLflow store and experiment)."""
-    from rdr.runs import load_config
-
-    cfg = load_config(run_dir)
+    backends find what a live run of it would have written: the W&B id, the MLflow store and experiment). The algo
+    node stays the stored mapping: the backends read it as values only, so no algorithm's schema is needed."""
+    stored = json.loads((run_dir / RESULT).read_text())["config"]
+    try:
+        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(Config), stored))
+    except OmegaConfBaseException as err:
+        raise ValueError(f"{run_dir / RESULT}: the stored config does not fit this code's schema: {err}") from None
     run_dir = run_dir.resolve()
     sweep_dir = next((p for p in run_dir.parents if p.name == cfg.sweep), run_dir.parent)
     cfg.logger, cfg.run_root = logger, str(sweep_dir.parent)

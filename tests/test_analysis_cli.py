@@ -1,11 +1,13 @@
 """python -m analysis: every subcommand on a small synthetic sweep, and its error messages."""
 
 import io
+import json
 import subprocess
 import sys
 
 import pandas as pd
 import pytest
+from helpers import ROOT
 from synthetic_runs import seed_values, write_run
 
 from analysis.cli import main
@@ -110,3 +112,50 @@ def test_aggregate_and_figure_write_their_outputs(tmp_path, capsys):
 def test_python_dash_m(sweep):
     done = subprocess.run([sys.executable, "-m", "analysis", "status", str(sweep)], capture_output=True, text=True)
     assert done.returncode == 0 and "15 completed" in done.stdout
+
+
+# Imports every analysis module in turn (python -m analysis as --help runs it), then export's one composition and
+# its read of a stored config, printing what each step brought in of the training side.
+ANALYSIS_IMPORTS = """
+import importlib, json, pkgutil, runpy, sys
+from pathlib import Path
+
+import analysis
+
+RUN = Path(sys.argv[1])
+TRAINING = ("rdr.algos", "torch")
+brought = {}
+
+def step(name, call):
+    before = {m for m in TRAINING if m in sys.modules}
+    call()
+    brought[name] = sorted(m for m in TRAINING if m in sys.modules and m not in before)
+
+def main_help():
+    sys.argv = ["analysis", "--help"]
+    try:
+        runpy.run_module("analysis", run_name="__main__")
+    except SystemExit:
+        pass
+
+for info in sorted(pkgutil.iter_modules(analysis.__path__), key=lambda m: m.name != "cli"):
+    name = f"analysis.{info.name}"
+    step(name, main_help if info.name == "__main__" else lambda: importlib.import_module(name))
+from analysis.export import compose_logger, run_config
+step("export's logger", lambda: compose_logger(["logger=[mlflow]"]))
+step("export's stored config", lambda: run_config(RUN, compose_logger(["logger=[mlflow]"])))
+print(json.dumps(brought))
+"""
+
+
+def test_no_analysis_command_imports_the_algorithms_or_torch():
+    """The analysis reads records: importing any of its modules (analysis.cli first, as every command does), and
+    export's composition of the logger and its read of a run's stored config, import neither rdr.algos nor torch.
+    (torch comes in only where a file or a backend needs it: status reading a checkpoint, the TensorBoard sink.)"""
+    run = min(p.parent for p in (ROOT / "tests" / "data" / "legacy_runs").rglob("result.json"))
+    done = subprocess.run([sys.executable, "-c", ANALYSIS_IMPORTS, str(run)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    brought = json.loads(done.stdout.splitlines()[-1])
+    assert "analysis.cli" in brought and "analysis.export" in brought and "export's stored config" in brought
+    assert {step: found for step, found in brought.items() if found} == {}
