@@ -1,5 +1,6 @@
 """Every key of every algorithm's config is checked before any directory exists, in one place: the `checks` hook
-of its config class, which rdr.validation.validate calls (bool keys: the schema's type, at composition).
+of its config class, which rdr.validation.validate calls (bool keys: the schema's type, when a launch composes the
+config: checked here by composing it).
 
 A key added to a config later makes `test_every_key_of_every_algorithm_refuses_a_bad_value` fail until it has a
 check there and a bad value in BAD below."""
@@ -11,9 +12,8 @@ import subprocess
 import sys
 
 import pytest
-from helpers import ROOT, SMOKE, refused
-from omegaconf import OmegaConf
-from omegaconf.errors import ValidationError
+from helpers import ROOT, SMOKE, compose_config, refused
+from hydra.errors import ConfigCompositionException
 
 from rdr.algos import REGISTRY
 
@@ -120,8 +120,9 @@ def test_every_key_of_every_algorithm_refuses_a_bad_value(name, key, tmp_path):
     *parents, leaf = key.split(".")
     node = functools.reduce(getattr, parents, algo)
     if isinstance(getattr(node, leaf), bool):  # the schema's type checks it, when Hydra composes the config
-        with pytest.raises(ValidationError, match=says):
-            OmegaConf.merge(OmegaConf.structured(node), {leaf: value})
+        with pytest.raises(ConfigCompositionException) as err:
+            compose_config(*SMOKE, f"algo={name}", f"algo.{key}={value}")
+        assert says in str(err.value) and "is not a valid bool" in str(err.value.__cause__)
         return
     assert says in refused(with_value(algo, key, value), run_root=str(tmp_path))
     assert not list(tmp_path.iterdir())

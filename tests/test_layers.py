@@ -1,9 +1,10 @@
 """The import graph of the packages (rdr, analysis, hydra_plugins): every module sits in one layer of LAYERS,
 imports only from its own layer or lower ones, and no imports form a cycle.
 
-LAYERS is the one definition of the layering, lowest first. A module is placed by the longest name in it that
-is the module's own name or a package above it; a new module that fits none makes the test fail until it is
-placed. Imports under `if TYPE_CHECKING:` are not dependencies and are left out."""
+LAYERS is the one definition of the layering, lowest first. An entry names one module, or with ".*" a package and
+every module below it; a module is placed by the longest entry that covers it, and a new module that no entry
+covers makes the test fail, naming it, until it is placed. Imports under `if TYPE_CHECKING:` are not dependencies
+and are left out."""
 
 import ast
 import functools
@@ -15,18 +16,18 @@ PACKAGES = ("rdr", "analysis", "hydra_plugins")
 LAYERS = (
     ("foundations: config schema, run identity, tasks, networks, population strategies",
      ("rdr", "rdr.config", "rdr.identity", "rdr.devices", "rdr.rates", "rdr.confhelp", "rdr.hydra_compat",
-      "rdr.envs", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras", "rdr.safeload")),
+      "rdr.envs.*", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras", "rdr.safeload")),
     ("storage: the run directory and what a resume reads", ("rdr.records", "rdr.attempts", "rdr.digests",
                                                            "rdr.buffer", "rdr.checkpoint", "rdr.migrate")),
-    ("analysis: reads run directories, never the training code", ("analysis",)),
-    ("methods, and what the loop records or reports", ("rdr.algos", "rdr.selective", "rdr.trajectories",
+    ("analysis: reads run directories, never the training code", ("analysis.*",)),
+    ("methods, and what the loop records or reports", ("rdr.algos.*", "rdr.selective", "rdr.trajectories",
                                                         "rdr.tracking", "rdr.actor_eval")),
     ("validation, and a run's parts built from its config", ("rdr.validation", "rdr.build")),
     ("the training loop", ("rdr.train",)),
     ("the run's lifecycle", ("rdr.lifecycle",)),
     ("entry points: launch, sweep, dry run, tuner, loaders, renderer",
      ("rdr.cli", "rdr.hydra_config", "rdr.hydra_overrides", "rdr.plan", "rdr.progress", "rdr.runs", "rdr.render",
-      "rdr.tune", "hydra_plugins", "analysis.cli", "analysis.__main__", "analysis.export")),
+      "rdr.tune.*", "hydra_plugins.*", "analysis.cli", "analysis.__main__", "analysis.export")),
 )
 
 
@@ -62,11 +63,21 @@ def imports(path: Path, name: str, known: set[str]) -> set[str]:
     return {m for m in found if m in known and m != name}
 
 
+def covers(entry: str, name: str) -> bool:
+    package = entry.removesuffix(".*")
+    return name == entry or (entry.endswith(".*") and (name == package or name.startswith(f"{package}.")))
+
+
 def layer_of(name: str) -> int:
-    best = max(((len(prefix), i) for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes
-                if name == prefix or name.startswith(f"{prefix}.")), default=None)
+    best = max(((len(entry.removesuffix(".*")), i) for i, (_, entries) in enumerate(LAYERS) for entry in entries
+                if covers(entry, name)), default=None)
     assert best is not None, f"{name} is in no layer of tests/test_layers.py LAYERS: place it there"
     return best[1]
+
+
+def test_every_module_is_placed_in_the_table():
+    for name in modules():
+        layer_of(name)
 
 
 @functools.cache

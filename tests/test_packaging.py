@@ -3,6 +3,7 @@
 
 import argparse
 import ast
+import os
 import subprocess
 import sys
 import time
@@ -193,6 +194,31 @@ def test_ci_runs_the_readmes_test_command_after_installing_the_renderer():
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert command in ci and ci.index(command) > ci.index("apt-get update -qq && apt-get install -y -qq libosmesa6 "
                                                           ">/dev/null")
+
+
+@pytest.mark.parametrize(("ci", "has", "code", "says"), [
+    ("true", True, 1, "Python 3.99: only 1 GB free on this disk, 12 needed: CI=true, so this is a failure"),
+    ("", True, 0, "Python 3.99: only 1 GB free on this disk, 12 needed, skipped"),
+    ("true", False, 0, "Python 3.99: not on this machine"),  # a version the image lacks: named, not a failure
+])
+def test_ci_pythons_fails_a_skip_under_ci_unless_the_image_lacks_the_version(tmp_path, ci, has, code, says):
+    """.ci/pythons with a stub interpreter in a pyenv tree and a `df` that reports 1 GB free: it stops before
+    installing anything, and under CI=true that skip fails the check."""
+    if has:
+        stub = tmp_path / "pyenv" / "versions" / "3.99.0" / "bin" / "python3.99"
+        stub.parent.mkdir(parents=True)
+        stub.write_text("#!/bin/sh\nexit 1\n")
+        stub.chmod(0o755)
+    df = tmp_path / "bin" / "df"
+    df.parent.mkdir()
+    df.write_text("#!/bin/sh\necho 'Filesystem 1024-blocks Used Available Capacity Mounted on'\n"
+                  "echo 'fake 2097152 1048576 1048576 50% /'\n")
+    df.chmod(0o755)
+    env = {**os.environ, "CI": ci, "PYENV_ROOT": str(tmp_path / "pyenv"), "PATH": f"{df.parent}:{os.environ['PATH']}"}
+    done = subprocess.run(["bash", ROOT / ".ci" / "pythons", "3.99"], env=env, capture_output=True, text=True,
+                          timeout=60)
+    assert (done.returncode, says in done.stdout + done.stderr) == (code, True), done.stdout + done.stderr
+    assert not (ROOT / ".venvs" / "py3.99").exists()
 
 
 def test_ci_also_runs_the_oldest_python_that_requires_python_admits_after_the_readmes_command():
