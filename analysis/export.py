@@ -23,7 +23,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from analysis.runs import RunSet
-from rdr import hydra_overrides, tracking
+from rdr import tracking
 from rdr.config import Config, LoggerConfig
 from rdr.records import RESULT
 from rdr.wording import plural
@@ -63,7 +63,6 @@ def compose_logger(overrides: list[str]) -> LoggerConfig:
     from hydra.core.config_store import ConfigStore
 
     ConfigStore.instance().store(name="rdr_export_logger", node=LoggerOnly)
-    hydra_overrides.install()
     try:
         with initialize_config_module("rdr_conf", version_base="1.3"):
             logger = OmegaConf.to_object(compose("rdr_export_logger", overrides=overrides)).logger

@@ -15,6 +15,8 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, open_dict
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
+from rdr.validation import keys_of, unknown_keys
+
 
 def install() -> None:
     """Wrap Hydra's override application once (rdr.hydra_config.register calls it)."""
@@ -32,9 +34,6 @@ def install() -> None:
             override = next((o for o in overrides if o.key_or_group == cause.full_key), None)
             if override is None or override.is_hydra_override():
                 raise
-            # Only a refusal needs rdr.validation, and at import it would bring the algorithms into `analysis export`
-            from rdr.validation import keys_of, unknown_keys
-
             task = cfg.copy()
             with open_dict(task):
                 task.pop("hydra", None)
