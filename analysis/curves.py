@@ -23,6 +23,7 @@ from analysis.grids import env_label
 from analysis.layout import figure_legend, new_figure
 from analysis.runs import Run
 from analysis.stats import bootstrap_replicates, percentile_interval
+from rdr.run_record import Status
 
 REPS = 2000
 SEED = 0
@@ -81,7 +82,7 @@ def build_curves(
     seed: int = SEED,
 ) -> tuple[list[Curve], Grouping, list[str]]:
     """The curves of ``column``, one per (panel, cell), and notes on what was cut or left out."""
-    completed = [r for r in runs if r.status == "completed" and r.evals is not None]
+    completed = [r for r in runs if r.status == Status.COMPLETED and r.evals is not None]
     having = [r for r in completed if column in r.evals.columns]
     if not having:
         columns = sorted({c for r in completed for c in r.evals.columns})

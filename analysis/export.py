@@ -26,9 +26,9 @@ from analysis.runs import RunSet
 from rdr import tracking
 from rdr.config import Config, LoggerConfig
 from rdr.records import RESULT
+from rdr.run_record import ENDED, Status
 from rdr.wording import plural
 
-EXPORTED = ("completed", "pruned")  # the statuses of runs that will not train again
 OVERRIDE_PREFIXES = ("logger=", "logger.", "+logger")
 
 
@@ -92,7 +92,7 @@ def run_config(run_dir: Path, logger: LoggerConfig) -> Config:
 def export(args: argparse.Namespace, runset: RunSet) -> None:
     """Check every run's config and the backends first (nothing is sent if any cannot be used), then send."""
     logger = compose_logger(args.overrides)
-    finished = [r for r in runset.runs if r.status in EXPORTED]
+    finished = [r for r in runset.runs if r.status in ENDED]
     configs, problems = {}, set()
     for run in finished:
         try:
@@ -108,7 +108,7 @@ def export(args: argparse.Namespace, runset: RunSet) -> None:
     for run in finished:
         try:
             sent = tracking.backfill(configs[run.path], run.path,
-                                     run.final_return if run.status == "completed" else None)
+                                     run.final_return if run.status == Status.COMPLETED else None)
         except Exception as err:  # a backend's own error (a server, a locked store): the next run may go through
             failed.append(f"{run.path}: {type(err).__name__}: {err}")
             continue

@@ -28,6 +28,7 @@ from analysis.grids import (
 from analysis.layout import fit_text, new_figure
 from analysis.runs import Run, check_paper_cells, eval_frame
 from analysis.stats import DDOF, summarize
+from rdr.run_record import Status
 
 DIVERSITY_METRICS = ("phi_cosine", "action_distance", "dead_frac", "unit_overlap")
 MECHANISM_LABELS = {"phi_cosine": "phi cosine", "dead_frac": "dead units (phi)"}
@@ -73,7 +74,7 @@ def curve_grid(
     runs: Sequence[Run], algos: Sequence[str], envs: Sequence[str], beta: float, column: str, ylabel: str
 ) -> Figure:
     """One panel per (algorithm row, task column): ``column`` of eval.csv over training, X against Ours+X."""
-    frame = eval_frame([r for r in runs if r.status == "completed"], column)
+    frame = eval_frame([r for r in runs if r.status == Status.COMPLETED], column)
     fig = new_figure(3.2 * len(envs), 2.6 * len(algos))
     axes = fig.subplots(len(algos), len(envs), squeeze=False)
     for i, algo in enumerate(algos):
@@ -116,7 +117,7 @@ def mechanism_curves(runs: Sequence[Run], beta: float) -> Figure:
     """What RDR does to the networks: one row per multi-actor (algo, task), one column per metric (phi cosine,
     dead phi units, the unit overlap of each hidden layer), X against Ours+X over training."""
     multi = _multi_actor(runs, "unit_overlap", "the mechanism figure")
-    done = [r for r in multi if r.status == "completed"]
+    done = [r for r in multi if r.status == Status.COMPLETED]
     layers = sorted({c for r in done for c in r.evals.columns if c.startswith("unit_overlap_l")},
                     key=lambda c: int(c.removeprefix("unit_overlap_l")))
     labels = {**MECHANISM_LABELS, **{c: f"unit overlap, layer {c.removeprefix('unit_overlap_l')}" for c in layers}}
@@ -137,7 +138,7 @@ def actor_count(runs: Sequence[Run], spec: ActorCountSpec) -> Figure:
     """Figure 5: final return against the number of actors, one panel per task."""
     check_overlap(f"figure {spec.number}", spec.cells(), {r.key for r in runs})
     check_paper_cells(f"figure {spec.number}", runs, spec.cells())
-    completed = [r for r in runs if r.status == "completed"]
+    completed = [r for r in runs if r.status == Status.COMPLETED]
     fig = new_figure(4.0 * len(spec.envs), 3.2)
     axes = fig.subplots(1, len(spec.envs), squeeze=False)[0]
     for ax, env in zip(axes, spec.envs, strict=True):

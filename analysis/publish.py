@@ -19,6 +19,7 @@ from pathlib import Path
 
 from rdr.digests import completed_run_problems
 from rdr.records import run_dirs_under
+from rdr.run_record import Status
 
 PUBLISHED = ("result.json", "eval.csv", "train.csv")
 PUBLISHED_DIRS = ("trajectories", ".hydra")
@@ -63,7 +64,7 @@ def publish(sweep: Path, dest: Path) -> int:
             _copy(sweep / PLAN, target)
     for run_dir in run_dirs_under([sweep]):
         record = json.loads((run_dir / "result.json").read_text())
-        if record.get("status") != "completed":
+        if record.get("status") != Status.COMPLETED:
             continue
         problems = completed_run_problems(run_dir, record, only=vouched_published(record))
         if problems:

@@ -25,6 +25,7 @@ from analysis.provenance import Provenance, provenance
 from analysis.report_cells import ReportCell, build_cells
 from analysis.runs import Run, RunSet
 from analysis.sweep_plan import JobKey, SweepPlan, plan_of, read_plans, run_overrides
+from rdr.run_record import Status
 
 README = "README.md"
 
@@ -119,7 +120,7 @@ def _not_started(plans: Sequence[SweepPlan], runset: RunSet, placed: dict) -> li
 def _add_figures(report: Report, reps: int, seed: int) -> None:
     """Per task the learning curves, then the aggregate and the mechanism figure; a figure the runs cannot give
     becomes a note saying why."""
-    done = [r for r in report.runset.runs if r.status == "completed"]
+    done = [r for r in report.runset.runs if r.status == Status.COMPLETED]
     for env in sorted({r.env for r in done}):
         report.shown.append(_curves(env, [r for r in done if r.env == env], reps, seed))
     for draw in (_aggregate, _mechanism):

@@ -22,6 +22,7 @@ from analysis.rescoring import rescore_run
 from analysis.runs import Run
 from analysis.stats import Estimate, stratified_bootstrap, summarize, welch_pvalue
 from analysis.tables import ALPHA
+from rdr.run_record import Status
 
 CELL_KEYS = ("env", "algo", "beta", "n_actors")
 RESCORINGS = ("best_critic", "actor_mean")
@@ -71,11 +72,11 @@ class ReportCell:
 
     @property
     def finals(self) -> np.ndarray:
-        return np.array([r.final_return for r in self.runs if r.status == "completed"], dtype=float)
+        return np.array([r.final_return for r in self.runs if r.status == Status.COMPLETED], dtype=float)
 
     @property
     def completed_seeds(self) -> list[int]:
-        return sorted(r.seed for r in self.runs if r.status == "completed")
+        return sorted(r.seed for r in self.runs if r.status == Status.COMPLETED)
 
     @property
     def method(self) -> str:
@@ -143,8 +144,8 @@ def _rescored(cell: ReportCell, ci: Estimate | None) -> dict[str, float]:
         return {}
     found = {}
     for policy in RESCORINGS:
-        runs = [rescore_run(r, policy) for r in cell.runs if r.status == "completed"]
-        values = [r.final_return for r in runs if r.status == "completed"]
+        runs = [rescore_run(r, policy) for r in cell.runs if r.status == Status.COMPLETED]
+        values = [r.final_return for r in runs if r.status == Status.COMPLETED]
         if len(values) == len(runs):
             mean = summarize(values).mean
             if not ci.low <= mean <= ci.high:

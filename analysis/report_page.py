@@ -16,19 +16,21 @@ from analysis.grids import env_label
 from analysis.provenance import PAPER_STEPS, budget_line
 from analysis.report import Report, skipped_path
 from analysis.report_cells import ReportCell, significant
-from analysis.rescoring import POLICIES
+from analysis.rescoring import POLICIES, UNSCORED
 from analysis.stats import summarize
 from analysis.tables import ALPHA
+from rdr.run_record import Status
 from rdr.wording import plural
 
-REMEDIES = {
-    "running": "still running, or stopped less than --stale-minutes ago: wait, then rerun its command (it resumes)",
-    "interrupted": "rerun its command: it resumes from its last verified checkpoint",
-    "failed": "read the error in its result.json; rerun its command to resume from its checkpoint, or add "
-              "retry=restart to start again",
-    "diverged": "rerun its command with retry=diverged (resumes from the last good checkpoint) or retry=restart",
-    "pruned": "stopped by the tuner (python -m rdr.tune): not a result",
-    "unscored": "lacks the per-actor evaluations a re-scoring needs",
+REMEDIES = {  # what to do about a run of each status but completed
+    Status.RUNNING: "still running, or stopped less than --stale-minutes ago: wait, then rerun its command (it "
+                    "resumes)",
+    Status.INTERRUPTED: "rerun its command: it resumes from its last verified checkpoint",
+    Status.FAILED: "read the error in its result.json; rerun its command to resume from its checkpoint, or add "
+                   "retry=restart to start again",
+    Status.DIVERGED: "rerun its command with retry=diverged (resumes from the last good checkpoint) or retry=restart",
+    Status.PRUNED: "stopped by the tuner (python -m rdr.tune): not a result",
+    UNSCORED: "lacks the per-actor evaluations a re-scoring needs",
 }
 DAMAGED_REMEDY = ("restore the files from where they were copied; or move the directory away and rerun the cell's "
                   "command, which trains it again")
@@ -68,7 +70,7 @@ def _what_was_run(report: Report) -> str:
         lines.append(f"- **Sweep** `{report.relative(plan.root)}`: `python launch.py -m {' '.join(plan.command)}`, "
                      f"{plural(len(plan.jobs), 'job')} planned")
     statuses = Counter(r.status for r in runs)
-    found = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items(), key=lambda item: item[0] != "completed"))
+    found = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items(), key=lambda item: item[0] != Status.COMPLETED))
     missing = sum(len(seeds) for _, _, seeds in report.not_started)
     lines.append(f"- **Runs**: {plural(len(runs), 'run directory', 'run directories')} read ({found})"
                  + (f"; {plural(missing, 'planned job')} not started" if missing else "")
@@ -212,7 +214,7 @@ def _commands(report: Report) -> str:
 
 def _left_out(report: Report) -> str:
     lines = ["## Not in the tables", ""]
-    unfinished = [r for r in report.runset.runs if r.status != "completed"]
+    unfinished = [r for r in report.runset.runs if r.status != Status.COMPLETED]
     for run in unfinished:
         error = (run.error or "").strip().splitlines()
         lines.append(f"- `{report.relative(run.path)}`: {run.status}" + (f" ({error[0]})" if error else "")

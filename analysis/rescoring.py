@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.runs import Run, RunSet
+from rdr.run_record import Status
 from rdr.wording import plural
 
 POLICIES = {
@@ -75,7 +76,7 @@ def rescore_run(run: Run, policy: str) -> Run:
     if policy == "rule" or run.evals is None:
         return run
     evals = run.evals.assign(return_mean=policy_returns(run.evals, run.n_actors, policy))
-    if run.status != "completed":
+    if run.status != Status.COMPLETED:
         return replace(run, evals=evals)
     final_window = int(run.budget.get("final_window", run.total_steps))
     window = evals.loc[evals["step"] > run.total_steps - final_window, "return_mean"]

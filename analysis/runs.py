@@ -24,10 +24,11 @@ from analysis.cells import cell_of, check_uniform, flat_identity
 from analysis.grids import CellKey, describe_cell
 from rdr.digests import completed_run_problems
 from rdr.records import csv_text, record_problem, run_dirs_under, whole_rows
+from rdr.run_record import Status
 
-STATUSES = ("completed", "running", "interrupted", "failed", "diverged", "pruned")  # pruned: stopped by rdr.tune
-""""interrupted" is a run whose result.json still says "running" but whose files have not changed for
-``stale_after_s`` seconds: it crashed, was killed, or is waiting to be resumed."""
+STATUSES = tuple(s.value for s in Status)  # the status table's columns, in the enum's order
+"""A run is interrupted if result.json says so (a signal or Ctrl-C stopped it), and also if it still says running
+but its files have not changed for ``stale_after_s`` seconds: it crashed, was killed, or waits to be resumed."""
 
 _RUN_FILES = ("result.json", "eval.csv", "train.csv")
 _EVAL_REQUIRED = ("step", "return_mean")
@@ -143,19 +144,19 @@ def _load_run(path: Path, stale_after_s: float, now: float, flagged: list[str]) 
     status = str(result["status"])
     if status not in STATUSES:
         raise ValueError(f"unknown status {status!r}")
-    if status == "completed":
+    if status == Status.COMPLETED:
         damaged = completed_run_problems(path, result, only=LOGS)  # what the analysis reads
         if damaged:
             raise DamagedRun("damaged, left out of every table and figure:\n  " + "\n  ".join(damaged))
     evals = _read_evals(path / "eval.csv", flagged) if (path / "eval.csv").exists() else None
-    if status == "completed" and evals is None:
+    if status == Status.COMPLETED and evals is None:
         raise FileNotFoundError("eval.csv missing in a completed run")
-    if status == "running" and now - _last_write(path) > stale_after_s:
-        status = "interrupted"
+    if status == Status.RUNNING and now - _last_write(path) > stale_after_s:
+        status = Status.INTERRUPTED.value
     budget = dict(result.get("config", {}).get("budget", {}))
     total_steps = int(result["total_steps"])
     final_return = None
-    if status == "completed":
+    if status == Status.COMPLETED:
         final_return = _final_return(path, result.get("final_return"), evals, total_steps, budget, flagged)
         if not math.isfinite(final_return):
             raise ValueError(f"completed run without a finite final return ({final_return})")
@@ -230,7 +231,7 @@ def _dedupe(runs: Iterable[Run], flagged: list[str]) -> list[Run]:
         if other is None:
             best[slot] = run
             continue
-        keep, drop = sorted((run, other), key=lambda r: (r.status == "completed", r.steps), reverse=True)
+        keep, drop = sorted((run, other), key=lambda r: (r.status == Status.COMPLETED, r.steps), reverse=True)
         flagged.append(f"duplicate seed {run.seed} of {describe_cell(run.key)}: using {keep.path}, "
                        f"ignoring {drop.path}")
         best[slot] = keep

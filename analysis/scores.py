@@ -21,6 +21,7 @@ from analysis.grids import TableSpec, env_label
 from analysis.runs import Run, RunSet
 from analysis.tables import build_table
 from rdr.envs.references import optimal_returns
+from rdr.run_record import Status
 
 NORMALISATIONS = ("minmax", "optimal")
 
@@ -111,7 +112,7 @@ def sweep_scores(
     """Methods = the cells of ``by`` (plus any key the runs differ in), tasks = the values of ``task``.
     ``baseline`` "KEY=VALUE" pairs each method with the one that differs from it only in KEY, set to VALUE.
     Returns the score set and the grouping's note (keys added to ``by``), if any."""
-    done = [r for r in runs if r.status == "completed"]
+    done = [r for r in runs if r.status == Status.COMPLETED]
     if not done:
         raise ScoreError(f"none of the {len(runs)} runs is completed")
     keys = [k for k in by if ALIASES.get(k, k) != ALIASES.get(task, task)] + [task]

@@ -10,6 +10,7 @@ import pandas as pd
 from analysis.cells import Grouping, check_keys, group_runs, label_value
 from analysis.runs import STATUSES, RunSet
 from analysis.stats import DDOF
+from rdr.run_record import Status
 
 CELL_KEYS = ("algo", "env", "beta", "n_actors")
 
@@ -25,7 +26,7 @@ def status_frame(runset: RunSet, by: Sequence[str] = CELL_KEYS) -> tuple[pd.Data
     return pd.DataFrame(rows, columns=[*grouping.keys, *STATUSES, "seeds"]), grouping
 
 
-UNFINISHED = ("running", "interrupted")  # runs a rerun of the sweep continues from their checkpoints
+UNFINISHED = (Status.RUNNING, Status.INTERRUPTED)  # runs a rerun of the sweep continues from their checkpoints
 
 
 def eta_line(runset: RunSet) -> str | None:
@@ -45,7 +46,7 @@ def eta_line(runset: RunSet) -> str | None:
     known = left[left["rate"] > 0]
     steps = (known["total_steps"] - known["done"]).clip(lower=0)
     seconds = float((steps / known["rate"]).sum())
-    running = int((left["status"] == "running").sum())
+    running = int((left["status"] == Status.RUNNING).sum())
     line = (f"ETA: {len(left)} unfinished runs, {int(steps.sum()):,} env steps left: {_duration(seconds)} of run time "
             f"at their measured rates")
     if running:
@@ -65,7 +66,7 @@ def failure_lines(runset: RunSet) -> list[str]:
     """For each failed or diverged run: its directory and the first line of its error."""
     lines = []
     for run in runset.runs:
-        if run.status in ("failed", "diverged"):
+        if run.status in (Status.FAILED, Status.DIVERGED):
             error = (run.error or "(no error recorded)").strip().splitlines()
             lines.append(f"{run.status}: {run.path}: {error[0] if error else ''}")
     return lines
@@ -78,14 +79,15 @@ def checkpoint_lines(runset: RunSet) -> list[str]:
     from rdr.records import RunDirectory
 
     return [f"checkpoint failed verification: {line}" for run in runset.runs
-            if run.status in ("interrupted", "failed", "diverged") for line in quick_check(RunDirectory(run.path))]
+            if run.status in (Status.INTERRUPTED, Status.FAILED, Status.DIVERGED)
+            for line in quick_check(RunDirectory(run.path))]
 
 
 def summary_frame(runset: RunSet, by: Sequence[str]) -> tuple[pd.DataFrame, Grouping]:
     """Final return of the completed runs grouped by ``by`` (plus any key they differ in): runs, mean,
     std (ddof = 1), min, max."""
     check_keys(runset.runs, by)
-    done = [r for r in runset.runs if r.status == "completed"]
+    done = [r for r in runset.runs if r.status == Status.COMPLETED]
     if not done:
         raise ValueError(f"none of the {len(runset.runs)} runs is completed (see `python -m analysis status`)")
     grouping = group_runs(done, by)

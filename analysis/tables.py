@@ -13,6 +13,7 @@ from analysis.paper import published
 from analysis.rescoring import policy_sentence
 from analysis.runs import Run, RunSet, check_paper_cells, runs_by_key
 from analysis.stats import Summary, summarize, welch_pvalue
+from rdr.run_record import Status
 from rdr.wording import plural
 
 ALPHA = 0.05
@@ -70,7 +71,7 @@ def build_table(spec: TableSpec, runset: RunSet, compare_paper: bool = False, po
     for row in spec.rows:
         for env in spec.envs:
             runs = by_key.get((row.algo, env, row.beta, row.n_actors), [])
-            values = tuple(r.final_return for r in runs if r.status == "completed")
+            values = tuple(r.final_return for r in runs if r.status == Status.COMPLETED)
             cells[(row.label, env)] = Cell(row, env, values, paper=reference.get((row.algo, row.beta, env)))
     cells = _mark(spec, cells)
     in_grid = [r for key in expected for r in by_key.get(key, [])]
@@ -122,7 +123,7 @@ def _protocol(runs: list[Run]) -> str:
                 r.budget.get("name", "?"),
             )
             for r in runs
-            if r.status == "completed"
+            if r.status == Status.COMPLETED
         },
         key=str,
     )
@@ -168,7 +169,7 @@ def _notes(
     short = sum(1 for c in cells.values() if 0 < len(c.values) < c.expected)
     if short:
         notes.append(f"{plural(short, 'cell')} {'has' if short == 1 else 'have'} fewer than {N_SEEDS} completed seeds.")
-    excluded = Counter(r.status for r in in_grid if r.status != "completed")
+    excluded = Counter(r.status for r in in_grid if r.status != Status.COMPLETED)
     if excluded:
         counts = ", ".join(f"{n} {status}" for status, n in sorted(excluded.items()))
         notes.append(f"Not included, of this grid's runs: {counts} (see `python -m analysis status`).")

@@ -15,8 +15,10 @@ from __future__ import annotations
 from typing import Any
 
 from rdr.records import RunDirectory
+from rdr.run_record import Status
 
 ATTEMPT_KEYS = ("started_at", "hostname", "slurm", "torch_threads")  # copied from the attempt's own provenance
+LOST = "lost"  # an attempt's status only, never a run's: it ended without recording how (SIGKILL, OOM, a node)
 
 
 def recorded(stored: dict | None) -> list[dict]:
@@ -31,15 +33,15 @@ def recorded(stored: dict | None) -> list[dict]:
                      "status": stored.get("status"), "error": stored.get("error"), "start_step": start,
                      "steps": stored.get("steps") or 0, "wall_time_s": stored.get("wall_time_s"),
                      "env_steps_per_s": stored.get("env_steps_per_s")}]
-    if attempts and attempts[-1].get("status") == "running":  # its process died without closing it
-        attempts[-1]["status"] = "lost"
+    if attempts and attempts[-1].get("status") == Status.RUNNING:  # its process died without closing it
+        attempts[-1]["status"] = LOST
     return attempts
 
 
 def begin(record: dict, stored: dict | None, start_step: int) -> None:
     """Open this attempt in `record` (the run's new result.json), after the attempts `stored` holds."""
     record["attempts"] = [*recorded(stored), {**{k: record.get(k) for k in ATTEMPT_KEYS}, "finished_at": None,
-                                              "status": "running", "start_step": start_step, "steps": start_step,
+                                              "status": Status.RUNNING, "start_step": start_step, "steps": start_step,
                                               "wall_time_s": 0.0, "env_steps_per_s": None}]
     record["restarts"] = len(record["attempts"]) - 1
 

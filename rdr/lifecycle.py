@@ -2,13 +2,13 @@
 whether to skip, resume or refuse, place the run on its device, and record in result.json how it ended.
 
 `run(cfg)` is the entry point of every run: launch.py and rdr-train (through rdr/cli.py), the tuner's trials,
-the tests. How a run ends, and the status result.json records:
+the tests. How a run ends, and the status (rdr.run_record.Status) result.json records:
 
     completed    the loop reached the budget; agent.pt holds the trained networks
     interrupted  a preemption signal or Ctrl-C (PreemptionGuard): a checkpoint was saved at the step it arrived,
                  and rerunning the command resumes; or a second Ctrl-C stopped the run at once, and the rerun
                  resumes from its last checkpoint
-    StopRun's    a row sink ended the run early with a status of its own (the tuner's pruner: "pruned")
+    StopRun's    a row sink ended the run early with a status of its own (the tuner's pruner: pruned)
     diverged     the loop raised Diverged (a loss or a parameter became NaN or infinite)
     failed       anything else
 """
@@ -36,6 +36,7 @@ from rdr import attempts, checkpoint, devices, digests, migrate, tracking
 from rdr.config import Config, run_path
 from rdr.identity import identity_of
 from rdr.records import RunDirectory, provenance
+from rdr.run_record import Status
 from rdr.train import CheckpointError, Diverged, RowSink, Trainer
 from rdr.validation import ConfigError, task_config, validate
 from rdr.wording import plural
@@ -43,9 +44,9 @@ from rdr.wording import plural
 
 class StopRun(Exception):
     """Raised by a sink to end the run early (the tuner's pruner); the run is recorded with `status`
-    (e.g. "pruned"), not as failed."""
+    (e.g. pruned), not as failed."""
 
-    def __init__(self, status: str, reason: str) -> None:
+    def __init__(self, status: Status, reason: str) -> None:
         super().__init__(reason)
         self.status = status
 
@@ -188,10 +189,10 @@ def skip_reason(stored: dict | None, retry: str | None) -> str | None:
     was asked for."""
     if stored is None:
         return None
-    if stored.get("status") == "completed":
+    if stored.get("status") == Status.COMPLETED:
         final = stored["final_return"]
         return f"already completed (final return {final:.3f})" if final is not None else "already completed"
-    if stored.get("status") == "diverged" and retry is None:
+    if stored.get("status") == Status.DIVERGED and retry is None:
         return (f"diverged ({stored.get('error')}); rerun with retry=diverged to resume it from its last good "
                 "checkpoint, or retry=restart to start it again from step 0")
     return None
@@ -206,7 +207,7 @@ def seed_everything(seed: int) -> None:
 def _record(cfg: Config, n_actors: int, device: torch.device, identity: dict,
             found: checkpoint.Verified | None, directory: RunDirectory) -> dict:
     """result.json of a run that starts (or resumes) now: status running."""
-    record = {"status": "running", "algo": cfg.algo.name, "env": cfg.env.name, "beta": cfg.beta,
+    record = {"status": Status.RUNNING, "algo": cfg.algo.name, "env": cfg.env.name, "beta": cfg.beta,
               "n_actors": n_actors, "seed": cfg.seed, "sweep": cfg.sweep, "budget": cfg.budget.name,
               "final_return": None, "steps": 0, "total_steps": cfg.budget.total_steps, "wall_time_s": None,
               "env_steps_per_s": None, "error": None, "traceback": None, "device": str(device),
@@ -288,14 +289,14 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
                 trackers.summary({"final_return": trainer.final_return()})
             _complete(directory, cfg, trainer, record)
         except Preempted as stop:
-            record.update(status="interrupted", error=str(stop), steps=stop.step, finished_at=_now())
+            record.update(status=Status.INTERRUPTED, error=str(stop), steps=stop.step, finished_at=_now())
             _write_final_record(directory, record, trainer)
             print(f"{stop}: rerun the same command to resume {directory.path}")
             guard.pass_on(stop.signum)
         except KeyboardInterrupt:  # a second Ctrl-C (or one no guard caught): no checkpoint at this step
             step = trainer.progress.step if isinstance(trainer, Trainer) else 0
             last = _checkpoint_step(directory)
-            record.update(status="interrupted", steps=step, finished_at=_now(),
+            record.update(status=Status.INTERRUPTED, steps=step, finished_at=_now(),
                           error=f"stopped at once by Ctrl-C at step {step}; the last checkpoint is step {last}")
             _write_final_record(directory, record, trainer)
             print(f"stopped at once at step {step} by a second Ctrl-C: rerun the same command to resume "
@@ -308,7 +309,7 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
                 directory.remove_checkpoint()  # a stopped run is not resumed; its replay buffer can be GBs
             raise
         except BaseException as err:  # SystemExit included: the record must say the run did not finish
-            status = "diverged" if isinstance(err, Diverged) else "failed"
+            status = Status.DIVERGED if isinstance(err, Diverged) else Status.FAILED
             steps = trainer.progress.step if isinstance(trainer, Trainer) else 0
             record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
                           steps=steps, finished_at=_now(), final_return=None)  # a completion that failed included
@@ -332,7 +333,7 @@ def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: di
             print(f"warning: {csv_log.path} was changed while the run ran; rewritten with the rows the run logged",
                   file=sys.stderr)
     checkpoint.save(directory.agent_path, trainer.agent.state_dict())
-    record.update(status="completed", final_return=trainer.final_return(), steps=trainer.progress.step,
+    record.update(status=Status.COMPLETED, final_return=trainer.final_return(), steps=trainer.progress.step,
                   finished_at=_now())
     attempts.close(record, trainer.wall_time)
     record[digests.FILES_KEY] = digests.vouched_files(directory.path)

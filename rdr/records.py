@@ -1,6 +1,6 @@
 """The run directory: what a run leaves behind, written so that a crash never corrupts it.
 
-result.json  status (running, completed, failed, diverged, pruned), final return, throughput, config, and the
+result.json  status (rdr.run_record.Status), final return, throughput, config, and the
              provenance of the attempt that wrote it: versions, commit, uncommitted changes, host, SLURM ids
 eval.csv     one row per evaluation
 train.csv    losses every `log_every` updates
@@ -35,6 +35,7 @@ from typing import Any
 from hydra.errors import CompactHydraException
 
 from rdr.identity import check_same_experiment, comparable
+from rdr.run_record import Status
 
 RESULT = "result.json"
 EVAL = "eval.csv"
@@ -270,12 +271,12 @@ def record_problem(stored: Any) -> str | None:
     """What makes a parsed result.json unusable as a run record (None: nothing)."""
     if not isinstance(stored, dict) or not isinstance(stored.get("identity"), dict):
         return "holds no run identity"
-    required = RECORD_KEYS + (COMPLETED_KEYS if stored.get("status") == "completed" else ())
+    required = RECORD_KEYS + (COMPLETED_KEYS if stored.get("status") == Status.COMPLETED else ())
     missing = [key for key in required if key not in stored]
     if missing:
         return f"lacks {', '.join(missing)}, which every {stored.get('status', 'run')!s} record holds"
     final = stored.get("final_return")
-    if stored["status"] == "completed" and not (final is None or isinstance(final, (int, float))):
+    if stored["status"] == Status.COMPLETED and not (final is None or isinstance(final, (int, float))):
         return f"holds final_return={final!r}, not a number"
     return _inconsistency(stored)
 

@@ -41,6 +41,7 @@ from omegaconf import OmegaConf
 from rdr import extras
 from rdr.config import Config, LoggerConfig, MlflowConfig, TensorBoardConfig, WandbConfig
 from rdr.identity import flatten
+from rdr.run_record import ENDED, Status
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ class Backend(Protocol):
 
     def summary(self, values: dict[str, float]) -> None: ...
 
-    def close(self, status: str) -> None: ...  # status: completed, pruned, failed or interrupted
+    def close(self, status: Status) -> None: ...  # how the run ended: any status but running
 
     @staticmethod
     def held(options: Any, run: TrackedRun) -> dict[str, int]: ...  # the last step of each kind of row it holds
@@ -235,13 +236,13 @@ class Wandb:
     def summary(self, values: dict[str, float]) -> None:
         self.run.summary.update(values)
 
-    def close(self, status: str) -> None:
-        if status == "interrupted":
+    def close(self, status: Status) -> None:
+        if status == Status.INTERRUPTED:
             self.run.mark_preempting()
-        if status == "pruned":
-            self.run.tags = (*(self.run.tags or ()), "pruned")
+        if status == Status.PRUNED:
+            self.run.tags = (*(self.run.tags or ()), Status.PRUNED.value)
         sync_file = Path(self.run.settings.sync_file)
-        self.run.finish(exit_code=0 if status in ("completed", "pruned") else 1)
+        self.run.finish(exit_code=0 if status in ENDED else 1)
         # finish() returns before W&B's service has written an offline run's file (measured under load: only its
         # 7-byte header when read at once); the note below must not claim rows the file does not hold yet.
         if self.offline and not _wait_for_exit_record(sync_file, WANDB_CLOSE_WAIT_S):
@@ -323,8 +324,9 @@ def csv_rows(run_dir: Path, after: int | dict[str, int], through: float) -> list
     return sorted(rows, key=lambda item: item[1]["step"])
 
 
-MLFLOW_STATUS = {"completed": "FINISHED", "pruned": "KILLED", "failed": "FAILED", "interrupted": "KILLED"}
-MLFLOW_STATUS_TAG = "rdr.status"  # the run's own word for how it ended (MLflow has no "pruned")
+MLFLOW_STATUS = {Status.COMPLETED: "FINISHED", Status.PRUNED: "KILLED", Status.FAILED: "FAILED",
+                 Status.DIVERGED: "FAILED", Status.INTERRUPTED: "KILLED"}  # every way a run ends
+MLFLOW_STATUS_TAG = "rdr.status"  # the run's own word for how it ended (MLflow has no pruned or diverged)
 MLFLOW_RUN_TAG = "rdr.run_dir"
 MLFLOW_PARAMS_PER_CALL = 100  # MLflow's limit for one log_batch
 
@@ -377,9 +379,9 @@ class Mlflow:
             for key, value in values.items():
                 self.client.log_metric(self.run_id, key, float(value))
 
-    def close(self, status: str) -> None:
+    def close(self, status: Status) -> None:
         with self.lock():
-            self.client.set_tag(self.run_id, MLFLOW_STATUS_TAG, status)
+            self.client.set_tag(self.run_id, MLFLOW_STATUS_TAG, status.value)
             self.client.set_terminated(self.run_id, MLFLOW_STATUS[status])
 
     @staticmethod
@@ -436,9 +438,6 @@ BACKENDS = {"tensorboard": TensorBoard, "wandb": Wandb, "mlflow": Mlflow}
 
 
 # ----- the sink -------------------------------------------------------------------------------------
-FINAL = ("completed", "pruned")  # how a run ends for good: every row it logged is final, committed or not
-
-
 class Trackers:
     """The open backends as one RowSink; a context manager that closes them however the run ends. A deferred
     backend gets a row once `commit(step)` (a checkpoint) covers it, and only a row past what it held when opened."""
@@ -481,14 +480,14 @@ class Trackers:
                     name, what, type(err).__name__, err)
         backend = self.backends.pop(name)
         with suppress(Exception):  # it is already broken; the warning above said so
-            backend.close("failed")
+            backend.close(Status.FAILED)
 
     def __enter__(self) -> Trackers:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
         status = run_status(exc)
-        if status in FINAL:
+        if status in ENDED:  # every row it logged is final, committed or not
             self.commit(math.inf)
         for name, backend in list(self.backends.items()):
             try:
@@ -498,16 +497,16 @@ class Trackers:
         self.backends.clear()
 
 
-def run_status(exc: BaseException | None) -> str:
+def run_status(exc: BaseException | None) -> Status:
     """How a run that ended with `exc` closes its tracker runs: completed; the status an exception carries (StopRun:
-    pruned); interrupted for preemption, Ctrl-C and SystemExit (BaseExceptions: the run stops and resumes later);
-    failed for any other error."""
+    pruned; Diverged: diverged); interrupted for preemption, Ctrl-C and SystemExit (BaseExceptions: the run stops
+    and resumes later); failed for any other error."""
     if exc is None:
-        return "completed"
+        return Status.COMPLETED
     carried = getattr(exc, "status", None)
     if isinstance(carried, str) and carried in MLFLOW_STATUS:
-        return carried
-    return "failed" if isinstance(exc, Exception) else "interrupted"
+        return Status(carried)
+    return Status.FAILED if isinstance(exc, Exception) else Status.INTERRUPTED
 
 
 def open_trackers(cfg: Config, run_dir: Path, resume_step: int) -> Trackers:
@@ -563,14 +562,14 @@ def backfill(cfg: Config, run_dir: Path, final_return: float | None) -> dict[str
         backend = cls(getattr(cfg.logger, name), tracked_run(cfg, run_dir, resume_step=start))
         # TensorBoard hides its points past `start` and gets them again; W&B and MLflow cannot take a point back
         after = held if cls.deferred else {"train": start, "eval": start}
-        status = "failed"
+        status = Status.FAILED
         try:  # unlike a live run's Trackers, an error here is the command's error: it propagates
             for kind, row in rows:
                 if row["step"] > after.get(kind, -1):
                     backend.log(kind, row)
             if final_return is not None:
                 backend.summary({"final_return": final_return})
-            status = "completed"
+            status = Status.COMPLETED
         finally:
             backend.close(status)
         sent[name] = sum(row["step"] > held.get(kind, 0) for kind, row in rows)
@@ -580,7 +579,7 @@ def backfill(cfg: Config, run_dir: Path, final_return: float | None) -> dict[str
 def skip_notice(cfg: Config, run_dir: Path, status: str) -> str:
     """For a completed run a launch skips: a line naming the selected backends that lack its rows (it finished
     before they were added) and the command that sends them; "" when none does, or the run did not complete."""
-    if status != "completed" or not selected(cfg):
+    if status != Status.COMPLETED or not selected(cfg):
         return ""
     try:
         names = list(lacking(cfg, run_dir))

@@ -28,6 +28,7 @@ from rdr.config import Config
 from rdr.envs.state import env_state, restore_env_state
 from rdr.identity import identity_of
 from rdr.records import RunDirectory
+from rdr.run_record import Status
 from rdr.trajectories import record_trajectories, save_trajectories, supported, trajectory_file
 
 devices.set_cublas_workspace()  # entry points other than rdr.cli (which sets it before torch loads)
@@ -41,6 +42,8 @@ RowSink = Callable[[str, dict[str, float]], None]
 
 class Diverged(RuntimeError):
     """A loss or parameter became NaN or infinite."""
+
+    status = Status.DIVERGED  # what the trackers close the run with, as result.json records it
 
 
 class CheckpointError(RuntimeError):

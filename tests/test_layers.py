@@ -16,7 +16,8 @@ PACKAGES = ("rdr", "analysis", "hydra_plugins")
 LAYERS = (
     ("foundations: config schema, run identity, tasks, networks, population strategies",
      ("rdr", "rdr.config", "rdr.identity", "rdr.devices", "rdr.rates", "rdr.confhelp", "rdr.hydra_compat",
-      "rdr.envs.*", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras", "rdr.safeload")),
+      "rdr.envs.*", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras", "rdr.safeload",
+      "rdr.run_record")),
     ("storage: the run directory and what a resume reads", ("rdr.records", "rdr.attempts", "rdr.digests",
                                                            "rdr.buffer", "rdr.checkpoint", "rdr.migrate")),
     ("analysis: reads run directories, never the training code", ("analysis.*",)),

@@ -25,6 +25,7 @@ from optuna.trial import TrialState
 
 import rdr.hydra_config
 from rdr import lifecycle
+from rdr.run_record import Status
 from rdr.tune.score import normalised_return
 from rdr.tune.space import Param, SpecError
 from rdr.validation import ConfigError, task_config, validate
@@ -201,7 +202,7 @@ class PruningSink:
         step = int(row["step"])
         self.trial.report(self.score(row["return_mean"]), self.offset + step)
         if step < self.total_steps and self.trial.should_prune():
-            raise lifecycle.StopRun("pruned",
+            raise lifecycle.StopRun(Status.PRUNED,
                                     f"pruned at step {step}: below the pruner's threshold of the other trials")
 
 
