@@ -17,12 +17,13 @@ cannot be re-scored: it gets the status ``unscored`` and is shown as missing, ne
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 import pandas as pd
 
-from analysis.runs import Run, RunSet
+from analysis.runs import Run, RunSet, recompute_final_return
 from rdr.run_record import Status
 from rdr.wording import plural
 
@@ -78,11 +79,10 @@ def rescore_run(run: Run, policy: str) -> Run:
     evals = run.evals.assign(return_mean=policy_returns(run.evals, run.n_actors, policy))
     if run.status != Status.COMPLETED:
         return replace(run, evals=evals)
-    final_window = int(run.budget.get("final_window", run.total_steps))
-    window = evals.loc[evals["step"] > run.total_steps - final_window, "return_mean"]
-    if window.empty or not np.isfinite(window).all():
+    score = recompute_final_return(evals, run.total_steps, int(run.budget.get("final_window", run.total_steps)))
+    if not math.isfinite(score):  # no evaluation in the window, or one the policy cannot score
         return replace(run, evals=evals, status=UNSCORED, final_return=None)
-    return replace(run, evals=evals, final_return=float(window.mean()))
+    return replace(run, evals=evals, final_return=score)
 
 
 def rescore(runset: RunSet, policy: str) -> RunSet:

@@ -24,7 +24,7 @@ from analysis.cells import cell_of, check_uniform, flat_identity
 from analysis.grids import CellKey, describe_cell
 from rdr.digests import completed_run_problems
 from rdr.records import csv_text, record_problem, run_dirs_under, whole_rows
-from rdr.run_record import Status
+from rdr.run_record import Status, final_return
 
 STATUSES = tuple(s.value for s in Status)  # the status table's columns, in the enum's order
 """A run is interrupted if result.json says so (a signal or Ctrl-C stopped it), and also if it still says running
@@ -97,9 +97,8 @@ class RunSet:
 
 
 def recompute_final_return(evals: pd.DataFrame, total_steps: int, final_window: int) -> float:
-    """Mean of ``return_mean`` over the evaluations with step > total_steps - final_window."""
-    window = evals.loc[evals["step"] > total_steps - final_window, "return_mean"]
-    return float(window.mean()) if len(window) else math.nan
+    """The final return of eval.csv's rows, as training computed it (rdr.run_record.final_return)."""
+    return final_return(zip(evals["step"], evals["return_mean"]), total_steps, final_window)
 
 
 def find_run_dirs(roots: Sequence[Path]) -> list[Path]:

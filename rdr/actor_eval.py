@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from rdr.algos import Agent
+from rdr.run_record import in_final_window
 
 
 def actor_actions(agent: Agent, obs: np.ndarray) -> np.ndarray:
@@ -58,13 +59,14 @@ class ActorScorer:
     carries every column: the CSV's header is fixed by its first row."""
 
     def __init__(self, make_env: Callable[[], gym.Env], n_actors: int, episodes: int, every: int | None,
-                 seed: int, final_after: int) -> None:
+                 seed: int, total_steps: int, final_window: int) -> None:
         self.make_env, self.n_actors, self.episodes, self.every = make_env, n_actors, episodes, every
-        self.seed, self.final_after = seed, final_after
+        self.seed, self.total_steps, self.final_window = seed, total_steps, final_window
         self.envs: list[gym.Env] | None = None  # built at the first scored evaluation, then reset each time
 
     def due(self, step: int) -> bool:
-        return self.every is None or step % self.every == 0 or step > self.final_after
+        return self.every is None or step % self.every == 0 or in_final_window(step, self.total_steps,
+                                                                                 self.final_window)
 
     def columns(self, agent: Agent, step: int, states: Tensor) -> dict[str, float]:
         n, e, due = self.n_actors, self.episodes, self.due(step)

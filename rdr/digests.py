@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from rdr.records import AGENT, EVAL, RESULT, TRAIN, whole_rows
+from rdr.run_record import final_return
 
 TRAJECTORIES = "trajectories"
 FILES_KEY = "files"  # in result.json of a completed run
@@ -94,8 +95,8 @@ def _final_return_problem(run_dir: Path, record: dict[str, Any]) -> str | None:
     if header is None or "return_mean" not in header:
         return None
     column = header.index("return_mean")
-    window = [float(row[column]) for row in rows if float(row[0]) > budget["total_steps"] - budget["final_window"]]
-    recomputed = float(np.mean(window)) if window else math.nan
+    recomputed = final_return(((float(row[0]), row[column]) for row in rows), budget["total_steps"],
+                              budget["final_window"])
     if record["final_return"] == recomputed or (record["final_return"] is None and math.isnan(recomputed)):
         return None
     return (f"{run_dir / RESULT} holds final_return={record['final_return']!r}, but its eval.csv gives {recomputed!r}: "

@@ -1,13 +1,19 @@
-"""What a run's result.json says of how the run stands: its Status, the one list of the statuses a record holds.
+"""What a run's result.json says of the run, and the rules that read it, each written once for training and the
+analysis alike (this module imports neither the algorithms nor torch):
 
-Training writes the status, the dry run and the sweeper read it to skip or resume, the trackers close their runs
-with it, and the analysis counts it; all of them use this enum. It is a str enum, so a record holds the same
-bytes as when it held plain strings, and a status read back from a file equals its member.
+Status        the one list of the statuses a record holds. Training writes it, the dry run and the sweeper read it
+              to skip or resume, the trackers close their runs with it, the analysis counts it. A str enum, so a
+              record holds the same bytes as when it held plain strings, and a status read back equals its member.
+final_return  the final-window rule: a run's result is the mean evaluation return of its last `final_window` steps.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterable
 from enum import Enum
+
+import numpy as np
 
 
 class Status(str, Enum):
@@ -26,3 +32,17 @@ class Status(str, Enum):
 
 
 ENDED = (Status.COMPLETED, Status.PRUNED)  # a run that will not train again: every row it logged is final
+
+
+def in_final_window(step: float, total_steps: int, final_window: int) -> bool:
+    """Whether an evaluation at env step `step` is one the final return averages: one of the budget's last
+    `final_window` steps (the paper: the last 100k of 1M)."""
+    return step > total_steps - final_window
+
+
+def final_return(evaluations: Iterable[tuple[float, float | str]], total_steps: int, final_window: int) -> float:
+    """The mean of the returns of the evaluations (step, return_mean) in the final window; NaN if none is there.
+    The loop, the check of a completed record against its eval.csv and the analysis all compute it here, so they
+    agree to the bit: one numpy mean of the same floats in the same order (a NaN return makes it NaN)."""
+    window = [float(ret) for step, ret in evaluations if in_final_window(step, total_steps, final_window)]
+    return float(np.mean(window)) if window else math.nan

@@ -28,7 +28,7 @@ from rdr.config import Config
 from rdr.envs.state import env_state, restore_env_state
 from rdr.identity import identity_of
 from rdr.records import RunDirectory
-from rdr.run_record import Status
+from rdr.run_record import Status, final_return
 from rdr.trajectories import record_trajectories, save_trajectories, supported, trajectory_file
 
 devices.set_cublas_workspace()  # entry points other than rdr.cli (which sets it before torch loads)
@@ -65,12 +65,6 @@ def evaluate(agent: Agent, env: gym.Env, episodes: int, seed: int) -> list[float
             done = terminated or truncated
         returns.append(total)
     return returns
-
-
-def final_return(eval_rows: list[tuple[int, float]], total_steps: int, final_window: int) -> float:
-    """Mean evaluation return over the evaluations in the last `final_window` steps (paper: 100k of 1M)."""
-    window = [ret for step, ret in eval_rows if step > total_steps - final_window]
-    return float(np.mean(window)) if window else math.nan
 
 
 @dataclass
@@ -117,7 +111,7 @@ class Trainer:
         if n_actors < 2 or episodes == 0:
             return None
         return ActorScorer(self.make_eval_env, n_actors, episodes, cfg.actor_eval_every, cfg.seed + 100,
-                           final_after=b.total_steps - b.final_window)
+                           b.total_steps, b.final_window)
 
     # ----- checkpointing ----------------------------------------------------------------------------
     def state(self) -> dict:
