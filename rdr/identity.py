@@ -60,8 +60,8 @@ ADDED_LATER: dict[str, AddedKey] = {
                                    "CPU; CPU and CUDA draw different random streams, which GPU does not matter"),
     "algo.eval_rule": AddedKey({"teen": "mean_action", "ccep": "context0"},
                                "TEEN and CCEP evaluated by these rules before the rule became a choice", per_algo=True),
-    "algo.log_n_offset": AddedKey({"teen": False}, "TEEN's bonus lost its + log N on 2026-12-16, before the "
-                                                   "switch existed", per_algo=True),
+    "algo.log_n_offset": AddedKey({"teen": False}, "TEEN's bonus had lost its + log N before the switch "
+                                                   "existed (CHANGELOG.md)", per_algo=True),
     "algo.partner_gradient": AddedKey({"ccep": False}, "CCEP's partners were stop-gradient before the literal "
                                                        "reading became an option", per_algo=True),
 }

@@ -1,7 +1,7 @@
 """Run directories of the layout before run paths named their budget.
 
-Until issue 21 a run lived in runs/<sweep>/<algo>/<env>/...; it now lives in runs/<sweep>/<budget>/<algo>/<env>/...
-(rdr.config.run_path), so runs of one configuration at two budgets no longer claim one directory. A launch
+A run used to live in runs/<sweep>/<algo>/<env>/...; it now lives in runs/<sweep>/<budget>/<algo>/<env>/...
+(rdr.config.run_path; CHANGELOG.md), so runs of one configuration at two budgets no longer claim one directory. A launch
 whose run directory is still empty looks at the old place, the same path without the budget segment: if a run
 of the same experiment (its stored identity, which holds the budget) lives there, the launch moves it to the
 new place and goes on as if it had always been there (skip, resume). A directory of another experiment at the

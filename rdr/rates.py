@@ -1,14 +1,12 @@
-"""Training speed measured on a reference machine: what a sweep's dry run prices jobs with when no
-completed run of the same kind exists yet (rdr/plan.py).
+"""Training speed on a reference machine: what a sweep's dry run prices jobs with when no completed run of the
+same kind exists yet (rdr/plan.py).
 
-Source: docs/performance.md, "The training loop (HalfCheetah-v5, after learning starts)", measured on
-2026-12-13 on a quiet 2-core AMD EPYC (AVX2) machine, torch 2.13.0+cpu: env steps/s of the whole loop
-(act, env step, buffer add, update), median of 5 rounds at 1 thread and 3 rounds at 2, for TD3, DARC,
-CCEP and CMAES. The other methods were measured side by side with one of those (benchmarks/algo_rates.py,
-2026-12-17, one thread, on the same kind of machine under load, in env steps per CPU-second): their rate is
-that one's times the ratio. The loop there has no evaluation and no checkpoint, so a real run is somewhat
-slower; tasks with larger observations (Humanoid) are slower too. The completed runs' own rates
-(result.json) are preferred where they exist.
+MEASURED holds env steps/s of the whole loop (act, env step, buffer add, update) for TD3, DARC, CCEP and CMAES;
+every other method is priced as one of those times the ratio measured side by side with it
+(benchmarks/algo_rates.py), since a ratio survives a loaded machine better than a rate does. docs/performance.md
+holds the measurements (the machine, the dates, the rounds and their spread): change both together. The loop
+measured there has no evaluation and no checkpoint, so a real run is somewhat slower, and tasks with larger
+observations (Humanoid) are slower too; the completed runs' own rates (result.json) are preferred where they exist.
 """
 
 from __future__ import annotations
@@ -29,15 +27,15 @@ MEASURED: dict[tuple[str, int], float] = {
 MEASURED_ACTORS = {"td3": 1, "darc": 2, "ccep": 5, "cmaes": 10}
 
 # Methods measured side by side with one of MEASURED's, at their default actor counts: (that method, the median
-# per-round ratio of env steps per CPU-second; min and max of 3 rounds in the comment). docs/performance.md.
+# per-round ratio of env steps per CPU-second). docs/performance.md, "Every other method".
 RELATIVE: dict[str, tuple[str, float]] = {
-    "sac": ("td3", 0.628),  # [0.612, 0.663]
-    "gd3": ("darc", 0.123),  # [0.110, 0.123]: its softmax over sampled actions
-    "tddr": ("darc", 0.935),  # [0.803, 1.111]
-    "serda": ("darc", 0.953),  # [0.805, 1.084]; its K-means refit (every 5000 steps) adds about 0.2 %
-    "cal": ("darc", 1.117),  # [0.938, 1.269]: one shared minibatch per step
-    "cal_reference": ("darc", 1.337),  # [1.044, 1.362]
-    "teen": ("ccep", 0.444),  # [0.422, 0.483]
+    "sac": ("td3", 0.628),
+    "gd3": ("darc", 0.123),  # its softmax over sampled actions
+    "tddr": ("darc", 0.935),
+    "serda": ("darc", 0.953),  # its K-means refit, every 5000 steps, is not in the ratio (a small share)
+    "cal": ("darc", 1.117),  # one shared minibatch per step
+    "cal_reference": ("darc", 1.337),
+    "teen": ("ccep", 0.444),
 }
 # Not measured: CEPG is priced as CMAES, the same CEM-RL loop.
 PROXY = {"cepg": "cmaes"}

@@ -243,8 +243,8 @@ class Wandb:
             self.run.tags = (*(self.run.tags or ()), Status.PRUNED.value)
         sync_file = Path(self.run.settings.sync_file)
         self.run.finish(exit_code=0 if status in ENDED else 1)
-        # finish() returns before W&B's service has written an offline run's file (measured under load: only its
-        # 7-byte header when read at once); the note below must not claim rows the file does not hold yet.
+        # finish() returns before W&B's service has written an offline run's file (under load it can hold only its
+        # header when read at once); the note below must not claim rows the file does not hold yet.
         if self.offline and not _wait_for_exit_record(sync_file, WANDB_CLOSE_WAIT_S):
             log.warning("logger=wandb: %s was not complete %.0f s after the run finished; its rows are counted "
                         "again from the file when the run resumes", sync_file, WANDB_CLOSE_WAIT_S)

@@ -129,7 +129,7 @@ def test_every_key_of_every_algorithm_refuses_a_bad_value(name, key, tmp_path):
 
 
 def test_a_sweep_with_bad_algorithm_keys_is_refused_as_a_whole_and_creates_nothing(tmp_path):
-    """The three cases of issue 22: before, the first raised a plain ValueError, the second left a run directory
+    """Three cases that once got through: the first raised a plain ValueError, the second left a run directory
     with result.json saying failed, the third was accepted."""
     grids = "[{algo:gd3,algo.activation:bogus},{algo:teen,algo.teen_variant:bogus},{algo:darc,algo.nu:7.5}]"
     done = subprocess.run([sys.executable, "launch.py", "-m", *SMOKE, f"run_root={tmp_path}", "progress=false",

@@ -31,7 +31,7 @@ def test_band_is_the_percentile_interval_of_the_bootstrap_of_the_runs():
 
 
 def test_curves_of_a_sweep_match_the_eval_files_and_leave_out_a_run_cut_short(tmp_path):
-    """A completed run whose eval.csv lost its last two evaluations is damaged (issue 23): left out and named,
+    """A completed run whose eval.csv lost its last two evaluations is damaged: left out and named,
     never plotted as a shorter curve."""
     for seed, final in enumerate(FINALS):
         write_run(tmp_path, "darc", "nav2d_v1", 0.001, seed, final=final, identity={"algo.nu": 0.1})
