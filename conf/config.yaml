@@ -1,4 +1,6 @@
-# The run's top-level knobs. Compose: python launch.py algo=cal env=ant_nav beta=0.01 seed=3 budget=short
+# Compose: python launch.py algo=cal env=ant_nav beta=0.01 seed=3 budget=short
+# The run's top-level knobs (beta, n_actors, seed, device, sweep, ...) and their defaults are the schema's,
+# rdr/config.py Config, with a comment on each that needs one (`python launch.py --help` lists them); this file sets only what differs.
 defaults:
   - schema
   - algo: darc
@@ -11,24 +13,8 @@ defaults:
   - launcher: null    # local (joblib, one job per core), slurm, submitit_local; null = one job after another
   - override hydra/sweeper: union  # checks every job before any runs; unions of grids (hydra_plugins/)
 
-beta: 0.001        # weight of the RDR term; 0 = the base algorithm, untouched
-n_actors: null     # null = the algorithm's default (2 for double-actor methods, 1 for TD3/SAC)
-seed: 0
-device: auto       # auto (cuda if available), cpu, cuda, cuda:N; auto and cuda take a free GPU slot
-jobs_per_gpu: 4    # parallel jobs per GPU under device=auto/cuda (rdr/devices.py; caps launcher=local)
 threads: ${rdr_default_threads:}  # torch threads per run: 2, or 1 on one core (rdr/config.py; the parallel
                                    # launchers set 1 per job; null = torch's default, all cores)
-sweep: default     # names the directory runs/<sweep>/ that groups a sweep's runs
-run_root: runs
-progress: true     # progress bar on stderr
-keep_checkpoint: false  # keep checkpoint.pt and replay/ after completion (agent.pt is always kept)
-trajectory_starts: 3    # each actor's trajectory from the start and this many perturbed starts, at the end
-trajectory_every: null  # steps: also record them at these evaluations (null = the final evaluation only)
-actor_eval_episodes: null  # each actor alone, at evaluations, on the rule's first episodes: null = all
-                           # budget.eval_episodes, 0 = off. Not part of the identity (docs/fidelity.md)
-actor_eval_every: null     # steps: score the actors only at evaluations that are multiples (null = every one)
-retry: null             # diverged: resume diverged runs from their last good checkpoint; restart: start
-                        # unfinished runs again from step 0 (docs/reliability.md). Not part of the identity
 
 hydra:
   job:

@@ -131,25 +131,31 @@ class LoggerConfig:
 
 @dataclass
 class Config:
+    """A run's config, and the defaults of its top-level knobs (conf/config.yaml sets only what differs)."""
+
     algo: Any = MISSING
     env: EnvConfig = MISSING
     budget: BudgetConfig = MISSING
-    beta: float = 0.001
-    n_actors: int | None = None
+    beta: float = 0.001  # weight of the RDR term; 0 = the base algorithm, untouched
+    n_actors: int | None = None  # null = the algorithm's default (2 for double-actor methods, 1 for TD3/SAC)
     seed: int = 0
-    device: str = "auto"
-    jobs_per_gpu: int = 4  # parallel jobs sharing one GPU under device=auto (rdr/devices.py)
+    device: str = "auto"  # auto (cuda if available), cpu, cuda, cuda:N; auto and cuda take a free GPU slot
+    jobs_per_gpu: int = 4  # parallel jobs sharing one GPU under device=auto/cuda (rdr/devices.py; caps launcher=local)
     compile: bool = False  # torch.compile the update (opt-in; changes the random draws, so part of the identity)
     threads: int | None = 1  # conf/config.yaml gives launched runs rdr_default_threads (2 on two cores)
-    sweep: str = "default"
+    sweep: str = "default"  # names the directory runs/<sweep>/ that groups a sweep's runs
     run_root: str = "runs"
-    progress: bool = True
-    keep_checkpoint: bool = False  # keep checkpoint.pt and the replay buffer after the run completes
+    progress: bool = True  # progress bar on stderr
+    keep_checkpoint: bool = False  # keep checkpoint.pt and the replay buffer after completion (agent.pt always stays)
     trajectory_starts: int = 3  # perturbed starts recorded besides the task's own start (rdr/trajectories.py)
     trajectory_every: int | None = None  # also record at every evaluation that is a multiple; null = final only
-    actor_eval_episodes: int | None = None  # each actor alone, per evaluation: null = budget.eval_episodes; 0 = off
+    # each actor alone, at evaluations, on the rule's first episodes: null = all budget.eval_episodes, 0 = off. Not
+    # part of the identity (docs/fidelity.md)
+    actor_eval_episodes: int | None = None
     actor_eval_every: int | None = None  # steps: score the actors at evaluations that are multiples; null = every one
-    retry: str | None = None  # diverged: resume diverged runs; restart: unfinished runs from step 0 (reliability.md)
+    # diverged: resume diverged runs from their last good checkpoint; restart: start unfinished runs again from step 0
+    # (docs/reliability.md). Not part of the identity
+    retry: str | None = None
     logger: LoggerConfig = field(default_factory=LoggerConfig)  # tracking backends besides the CSV files
 
 

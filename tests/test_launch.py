@@ -244,6 +244,21 @@ def test_launch_sets_the_openmp_wait_policy_unless_the_user_did(user_env, expect
     assert done.stdout.split() == [str(expected), "True", ":4096:8"]
 
 
+def test_conf_config_yaml_sets_only_what_differs_from_the_schema():
+    """rdr.config.Config owns the top-level defaults (Hydra's structured-config idiom); conf/config.yaml sets only a
+    key whose value differs from the schema's (threads: the launch's own default)."""
+    import dataclasses
+
+    from rdr.config import Config
+
+    schema = {f.name: f.default for f in dataclasses.fields(Config)}
+    here = {key: value for key, value in OmegaConf.to_container(OmegaConf.load(CONF / "config.yaml")).items()
+            if key not in ("defaults", "hydra")}
+    assert set(here) <= set(schema)
+    repeated = [key for key, value in here.items() if schema[key] == value]
+    assert repeated == [], f"conf/config.yaml repeats the schema's default of {repeated}: leave it to rdr/config.py"
+
+
 def test_runs_default_to_two_threads_and_parallel_launchers_to_one(monkeypatch):
     import rdr.config
 
