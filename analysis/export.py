@@ -12,8 +12,11 @@ nothing. Unfinished runs are left out: they resume, with the logger on their com
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
@@ -22,9 +25,10 @@ from omegaconf.errors import OmegaConfBaseException
 from analysis.runs import RunSet
 from rdr import tracking
 from rdr.config import Config, LoggerConfig
+from rdr.records import RESULT
+from rdr.run_record import ENDED, Status
 from rdr.wording import plural
 
-EXPORTED = ("completed", "pruned")  # the statuses of runs that will not train again
 OVERRIDE_PREFIXES = ("logger=", "logger.", "+logger")
 
 
@@ -44,16 +48,24 @@ def take_overrides(args: argparse.Namespace) -> None:
         raise ExportError("give the sweep roots or run directories to export")
 
 
+@dataclass
+class LoggerOnly:
+    """A primary config of the logger group alone, typed as Config types it: composing it needs no algorithm's
+    schema, so export never imports the algorithms. Its default is replaced: take_overrides requires logger=."""
+
+    defaults: list[Any] = field(default_factory=lambda: ["_self_", {"logger": ["csv"]}])
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+
+
 def compose_logger(overrides: list[str]) -> LoggerConfig:
-    """The logger group composed from conf/ with these overrides, as a launch composes it."""
+    """The logger group composed from conf/logger/ with these overrides, as a launch composes it."""
     from hydra import compose, initialize_config_module
+    from hydra.core.config_store import ConfigStore
 
-    import rdr.hydra_config
-
-    rdr.hydra_config.register()
+    ConfigStore.instance().store(name="rdr_export_logger", node=LoggerOnly)
     try:
         with initialize_config_module("rdr_conf", version_base="1.3"):
-            logger = OmegaConf.to_object(compose("config", overrides=overrides)).logger
+            logger = OmegaConf.to_object(compose("rdr_export_logger", overrides=overrides)).logger
     except (HydraException, OmegaConfBaseException) as err:
         raise ExportError(f"{' '.join(overrides)}: {err}") from None
     if not tracking.selected_backends(logger):
@@ -64,10 +76,13 @@ def compose_logger(overrides: list[str]) -> LoggerConfig:
 
 def run_config(run_dir: Path, logger: LoggerConfig) -> Config:
     """The run's stored config with this logger, its run root the folder that holds its sweep directory (so the
-    backends find what a live run of it would have written: the W&B id, the MLflow store and experiment)."""
-    from rdr.runs import load_config
-
-    cfg = load_config(run_dir)
+    backends find what a live run of it would have written: the W&B id, the MLflow store and experiment). The algo
+    node stays the stored mapping: the backends read it as values only, so no algorithm's schema is needed."""
+    stored = json.loads((run_dir / RESULT).read_text())["config"]
+    try:
+        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(Config), stored))
+    except OmegaConfBaseException as err:
+        raise ValueError(f"{run_dir / RESULT}: the stored config does not fit this code's schema: {err}") from None
     run_dir = run_dir.resolve()
     sweep_dir = next((p for p in run_dir.parents if p.name == cfg.sweep), run_dir.parent)
     cfg.logger, cfg.run_root = logger, str(sweep_dir.parent)
@@ -77,7 +92,7 @@ def run_config(run_dir: Path, logger: LoggerConfig) -> Config:
 def export(args: argparse.Namespace, runset: RunSet) -> None:
     """Check every run's config and the backends first (nothing is sent if any cannot be used), then send."""
     logger = compose_logger(args.overrides)
-    finished = [r for r in runset.runs if r.status in EXPORTED]
+    finished = [r for r in runset.runs if r.status in ENDED]
     configs, problems = {}, set()
     for run in finished:
         try:
@@ -93,7 +108,7 @@ def export(args: argparse.Namespace, runset: RunSet) -> None:
     for run in finished:
         try:
             sent = tracking.backfill(configs[run.path], run.path,
-                                     run.final_return if run.status == "completed" else None)
+                                     run.final_return if run.status == Status.COMPLETED else None)
         except Exception as err:  # a backend's own error (a server, a locked store): the next run may go through
             failed.append(f"{run.path}: {type(err).__name__}: {err}")
             continue
