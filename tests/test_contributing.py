@@ -9,7 +9,7 @@ import pytest
 from omegaconf import OmegaConf
 
 import rdr.envs  # noqa: F401 - registers the navigation tasks with gymnasium
-from analysis.grids import ALGO_LABELS, ENV_LABELS, TABLES
+from analysis.grids import ALGO_LABELS, ENV_LABELS, PAPER_N_ACTORS, TABLES
 from analysis.paper import published_frame
 from rdr import rates
 from rdr.algos import REGISTRY
@@ -47,6 +47,9 @@ def test_every_algorithm_has_its_pieces(name):
         "with a measured method, benchmarks/algo_rates.py) or PROXY, so the dry run estimates its cost")
     assert name in ALGO_LABELS or name.endswith("_reference"), f"analysis/grids.py ALGO_LABELS lacks {name}: its " \
         "label in tables and figures"
+    assert PAPER_N_ACTORS.get(name, actors) == actors, (
+        f"analysis/grids.py PAPER_N_ACTORS gives {name} {PAPER_N_ACTORS.get(name)} actors, its config "
+        f"(rdr/algos/, default_actors) {actors}: the analysis, which never imports the algorithms, keeps a copy")
     assert _mentioned(name.removesuffix("_reference"), ALGORITHM_DOCS), (
         f"neither of {', '.join(ALGORITHM_DOCS)} describes {name}")
 
