@@ -10,7 +10,7 @@ from __future__ import annotations
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-from rdr import hydra_overrides
+from rdr import hydra_errors
 from rdr.algos import REGISTRY
 from rdr.confhelp import config_groups_help
 from rdr.config import BudgetConfig, Config, cpu_count, default_threads, run_path
@@ -28,7 +28,7 @@ def register() -> None:
     for name, agent_cls in REGISTRY.items():
         cs.store(group="schemas/algo", name=name, node=agent_cls.config_class)
     cs.store(group="schemas", name="budget", node=BudgetConfig)
-    hydra_overrides.install()  # a misspelt key is refused with the closest known keys, not Hydra's "use +KEY"
+    hydra_errors.install()  # a misspelt key or group option is refused naming the closest, not in Hydra's words
     OmegaConf.register_new_resolver("rdr_run_path", run_path, replace=True)
     OmegaConf.register_new_resolver("rdr_unsegmented_keys", unsegmented_keys, replace=True)
     OmegaConf.register_new_resolver("rdr_cpu_count", cpu_count, replace=True)

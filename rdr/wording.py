@@ -20,18 +20,18 @@ def command_name(module: str, script: str) -> str:
     return script if Path(sys.argv[0]).name == script else f"python -m {module}"
 
 
-def closest(name: str, known: Iterable[str], n: int = 3) -> list[str]:
-    """The known names most like `name` (difflib), best first: by the whole dotted name, then by its last part,
-    so that `nuu` finds `algo.nu` and `algo.nuu` finds it too."""
-    known = sorted(set(known))
-    found = difflib.get_close_matches(name, known, n=n, cutoff=0.6)
-    leaf = name.rsplit(".", 1)[-1]
-    by_leaf = {k.rsplit(".", 1)[-1]: k for k in known}
-    found += [by_leaf[m] for m in difflib.get_close_matches(leaf, list(by_leaf), n=n, cutoff=0.6)]
+def closest(name: str, known: Iterable[str], n: int = 3, cutoff: float = 0.6) -> list[str]:
+    """The known names most like `name` (difflib, ignoring case), best first: by the whole dotted name, then by its
+    last part, so that `nuu` finds `algo.nu` and `algo.nuu` finds it too."""
+    by_name = {k.lower(): k for k in sorted(set(known))}  # case aside: DARC finds darc
+    found = [by_name[m] for m in difflib.get_close_matches(name.lower(), list(by_name), n=n, cutoff=cutoff)]
+    leaf = name.rsplit(".", 1)[-1].lower()
+    by_leaf = {k.rsplit(".", 1)[-1]: k for k in by_name}
+    found += [by_name[by_leaf[m]] for m in difflib.get_close_matches(leaf, list(by_leaf), n=n, cutoff=cutoff)]
     return list(dict.fromkeys(found))[:n]
 
 
-def did_you_mean(name: str, known: Iterable[str]) -> str:
+def did_you_mean(name: str, known: Iterable[str], n: int = 3, cutoff: float = 0.6) -> str:
     """`; did you mean beta?` (or `beta or n_actors?`), or "" where nothing is close."""
-    found = closest(name, known)
+    found = closest(name, known, n, cutoff)
     return f"; did you mean {' or '.join(found)}?" if found else ""

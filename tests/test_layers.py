@@ -25,7 +25,7 @@ LAYERS = (
     ("the training loop", ("rdr.train",)),
     ("the run's lifecycle", ("rdr.lifecycle",)),
     ("entry points: launch, sweep, dry run, tuner, loaders, renderer",
-     ("rdr.cli", "rdr.hydra_config", "rdr.hydra_overrides", "rdr.plan", "rdr.progress", "rdr.runs", "rdr.render",
+     ("rdr.cli", "rdr.hydra_config", "rdr.hydra_errors", "rdr.plan", "rdr.progress", "rdr.runs", "rdr.render",
       "rdr.tune", "hydra_plugins", "analysis.cli", "analysis.__main__", "analysis.export")),
 )
 

@@ -283,7 +283,7 @@ def test_an_unwritable_tracking_directory_is_refused_naming_the_key(tiny, tmp_pa
 
 
 def test_an_unknown_logger_is_refused_at_compose_time_naming_the_group():
-    with pytest.raises(MissingConfigException, match="logger/tb"):
+    with pytest.raises(MissingConfigException, match="logger=tb: no such logger option"):
         compose_config(*TINY, "logger=[csv,tb]")
 
 

@@ -29,7 +29,18 @@ CASES = [  # (entry point, arguments, what the message must say)
     ("launch", ["+bta=0.1", "++algo.nuu=0.2"], "algo.nuu=0.2: no such key; did you mean algo.nu or algo.tau or "
      "algo.name?\nbta=0.1: no such key; did you mean beta or algo.tau?\n  (keys are checked against the schema with or "
      "without + or ++; only env.kwargs takes new entries, each checked where it is read: a task checks its options)"),
-    ("launch", ["algo=darc_schema"], "Could not find 'algo/darc_schema'"),
+    ("launch", ["algo=darc_schema"], "algo=darc_schema: no such algo option; did you mean darc?"),
+    ("launch", ["algo=darcc"], "algo=darcc: no such algo option; did you mean darc?\n  algo options: cal, "
+     "cal_reference, ccep, cepg, cmaes, darc, gd3, sac, serda, td3, tddr, teen (--help describes each)"),
+    ("launch", ["algo=DARC"], "algo=DARC: no such algo option; did you mean darc?"),
+    ("launch", ["env=hoper"], "env=hoper: no such env option; did you mean hopper?\n  env options: ant_nav, "),
+    ("launch", ["budget=smal"], "budget=smal: no such budget option; did you mean smoke?\n  budget options: "
+     "demo, paper, short, smoke"),
+    ("launch", ["launcher=slrm"], "launcher=slrm: no such launcher option; did you mean slurm?"),
+    ("launch", ["logger=[csv,tensorbord]"], "logger=tensorbord: no such logger option; did you mean "
+     "tensorboard?\n  logger options: csv, mlflow, tensorboard, wandb"),
+    ("launch", ["-m", "experiment=tabel1", DRY], "experiment=tabel1: no such experiment option; did you mean "
+     "table1"),
     ("launch", [f"seed={UNSET}", EXPLICIT], "the environment variable RDR_TEST_UNSET_VARIABLE is not set; set it, "
                                             "or give a default: ${oc.env:RDR_TEST_UNSET_VARIABLE,DEFAULT}"),
     ("launch", ["beta=${nosuch:1}"], "beta='${nosuch:1}': no resolver is named nosuch"),
@@ -43,7 +54,7 @@ COMMANDS = {"launch": [str(ROOT / "launch.py")], "tune": ["-m", "rdr.tune"], "an
 
 
 @pytest.mark.parametrize(("entry", "args", "says"), CASES, ids=[f"{c[0]} {' '.join(c[1])}" for c in CASES])
-def test_a_user_error_is_a_short_message_naming_the_key_and_leaves_nothing(entry, args, says, tmp_path):
+def test_a_user_error_is_a_short_message_naming_the_key_or_option_and_leaves_nothing(entry, args, says, tmp_path):
     run_root = [f"run_root={tmp_path / 'runs'}", "progress=false"] if entry != "analysis" else []
     env = {k: v for k, v in os.environ.items() if k not in ("RDR_TEST_UNSET_VARIABLE", "HYDRA_FULL_ERROR")}
     done = subprocess.run([sys.executable, *COMMANDS[entry], *args, *run_root], cwd=tmp_path, env=env,
@@ -51,8 +62,22 @@ def test_a_user_error_is_a_short_message_naming_the_key_and_leaves_nothing(entry
     output = done.stdout + done.stderr
     assert done.returncode != 0 and says in output, output[-3000:]
     assert "Traceback" not in output and len(done.stderr.splitlines()) <= 25, output[-3000:]
+    assert "HYDRA_FULL_ERROR" not in output and "Config search path" not in output, output[-3000:]
     assert output.count("_schema") == output.count("darc_schema") <= 1  # only the name the user typed
     assert not list(tmp_path.iterdir())  # no runs/, no explicit/, no outputs/ or multirun/ of Hydra's own
+
+
+@pytest.mark.parametrize(("args", "full_error", "says"), [
+    (["algo=darcc"], "1", "UnknownOptionError: algo=darcc"),  # asked for: the traceback of the refusal
+    (["beta=[1,2"], None, "Set the environment variable HYDRA_FULL_ERROR=1"),  # an error nobody explained keeps it
+])
+def test_hydra_full_error_stays_for_what_asks_for_it(args, full_error, says, tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"} | ({"HYDRA_FULL_ERROR": full_error}
+                                                                             if full_error else {})
+    done = subprocess.run([sys.executable, str(ROOT / "launch.py"), *args, f"run_root={tmp_path / 'runs'}"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode != 0 and says in done.stderr, done.stderr[-3000:]
+    assert not list(tmp_path.iterdir())
 
 
 # ----- which + stay legal, in-process (the compose API, as the tuner composes) --------------------------------
