@@ -169,6 +169,9 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
                     print(f"warning: {line}", file=sys.stderr)
                 return stored["final_return"] if stored.get("status") == "completed" else math.nan
             with devices.placed(device, config.jobs_per_gpu) as placed:
+                if config.threads is not None:  # before result.json records the threads the run uses
+                    torch.set_num_threads(config.threads)
+
                 def build() -> Trainer:
                     return _build(directory, config, n_actors, placed, sinks)
 
@@ -223,8 +226,6 @@ def _record(cfg: Config, n_actors: int, device: torch.device, identity: dict,
 def _build(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device,
            sinks: Sequence[RowSink]) -> Trainer:
     """A trainer for the run as it starts from step 0 (seeded; it touches no file)."""
-    if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     return Trainer(cfg, n_actors, device, directory, sinks)
 

@@ -143,17 +143,25 @@ def measured_rates(run_root: Path) -> dict[tuple[str, str, int, int], Rate]:
             for key, runs in found.items()}
 
 
+def recorded_threads(result: dict, recorded: int | None) -> int:
+    """The torch threads a run's attempt ran with: its stored config's `threads` where that is set, else the
+    `torch_threads` it recorded. Records written before the run applied `threads` ahead of recording it hold torch's
+    default there (a threads=1 run on two cores says 2), so where the two differ the config is right."""
+    configured = (result.get("config") or {}).get("threads")
+    return int(configured or recorded or 1)
+
+
 def rates_by_threads(result: dict) -> dict[int, float]:
     """{torch threads: env steps/s} of one completed run: per thread count, the steps its attempts ran over
     their wall time; a record written before attempts were kept gives its top-level rate."""
     attempts = [a for a in result.get("attempts") or () if a.get("wall_time_s")]
     if not attempts:
         rate = result.get("env_steps_per_s")
-        return {int(result.get("torch_threads") or 1): float(rate)} if rate else {}
+        return {recorded_threads(result, result.get("torch_threads")): float(rate)} if rate else {}
     steps: dict[int, float] = {}
     walls: dict[int, float] = {}
     for a in attempts:
-        threads = int(a.get("torch_threads") or 1)
+        threads = recorded_threads(result, a.get("torch_threads"))
         steps[threads] = steps.get(threads, 0) + a["steps"] - (a.get("start_step") or 0)
         walls[threads] = walls.get(threads, 0) + a["wall_time_s"]
     return {t: steps[t] / walls[t] for t in steps if steps[t] > 0}

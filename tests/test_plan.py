@@ -225,6 +225,26 @@ def test_completed_runs_price_only_jobs_of_their_algorithm_task_and_thread_count
     assert plan.rates_by_threads({"env_steps_per_s": 12.5, "torch_threads": 2}) == {2: 12.5}
 
 
+def test_a_run_records_the_threads_it_ran_with_not_torchs_default(tmp_path):
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)  # torch's default on two cores; the run asks for one
+    try:
+        lifecycle.run(compose_config(*job(tmp_path, 0)), tmp_path / "run")
+    finally:
+        torch.set_num_threads(before)
+    record = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert record["torch_threads"] == 1 and [a["torch_threads"] for a in record["attempts"]] == [1]
+
+
+def test_a_record_written_with_torchs_default_is_priced_at_its_configured_threads():
+    """Records written before the run applied `threads` ahead of recording it: a threads=1 run said 2."""
+    old = {"config": {"threads": 1}, "torch_threads": 2,
+           "attempts": [{"torch_threads": 2, "start_step": 0, "steps": 100, "wall_time_s": 10.0}]}
+    assert plan.rates_by_threads(old) == {1: 10.0}
+    assert plan.rates_by_threads({**old, "attempts": []}) == {}  # no rate at the top level either
+    assert plan.rates_by_threads({"config": {"threads": None}, "env_steps_per_s": 5.0, "torch_threads": 2}) == {2: 5.0}
+
+
 def test_a_slurm_sweep_may_ask_for_cuda_from_a_machine_without_one_and_plans_it_as_run_would(sweep_dir):
     """The jobs train on the cluster's GPU nodes: the sweeper checks device=cuda's spelling, the job its GPU. A
     CPU run is no completed run of a CUDA job (run() refuses it), so the sweep would launch it, not skip it."""
