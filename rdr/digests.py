@@ -135,8 +135,8 @@ def log_repairs(run_dir: Path, logs: dict[str, bytes], step: int, checkpoint_nam
     for name, text in logs.items():
         path = run_dir / name
         on_disk = path.read_bytes() if path.is_file() else None
-        if on_disk is not None and on_disk.startswith(text):
-            continue
+        if on_disk.startswith(text) if on_disk is not None else not text:
+            continue  # it holds what the checkpoint saw; or the log had not been started then, and still is not
         vouched = log_digest(text)["rows"]
         if on_disk is None:
             held = "was missing"

@@ -113,6 +113,31 @@ def test_preemption_signal_or_ctrl_c_checkpoints_at_its_step_then_exits_and_the_
     assert resumed_record["attempts"][0]["steps"] == resumed_record["resumed_from"]["step"]  # stopped at its checkpoint
 
 
+def test_a_run_stopped_before_its_first_train_row_resumes_without_a_warning(tiny, tmp_path, monkeypatch, capsys):
+    original = train.Trainer.log_eval
+
+    def preempt_at_100(self, *args):  # learning starts after step 100: train.csv has no row yet
+        original(self, *args)
+        if self.progress.step == 100:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(train.Trainer, "log_eval", preempt_at_100)
+    previous = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        with pytest.raises(SystemExit):
+            lifecycle.run(lifecycle.to_config(tiny()), tmp_path)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert checkpoint.peek_step(tmp_path / "checkpoint.pt") == 100 and not (tmp_path / "train.csv").exists()
+    monkeypatch.setattr(train.Trainer, "log_eval", original)
+    capsys.readouterr()
+    lifecycle.run(lifecycle.to_config(tiny()), tmp_path)
+    out, err = capsys.readouterr()
+    assert f"resuming {tmp_path} from step 100" in out and "warning" not in err + out, err
+    record = json.loads((tmp_path / "result.json").read_text())
+    assert record["status"] == "completed" and record["resumed_from"]["repaired"] == []
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2, signal.SIGINT])
 def test_every_preemption_signal_and_ctrl_c_waits_for_the_step_to_end(signum, monkeypatch):
     """The signals the subprocess test above does not send take the same path: a flag the loop acts on."""
