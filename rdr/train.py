@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from rdr import checkpoint, devices
 from rdr.actor_eval import ActorScorer
@@ -28,6 +27,7 @@ from rdr.config import Config
 from rdr.envs.state import env_state, restore_env_state
 from rdr.identity import identity_of
 from rdr.records import RunDirectory
+from rdr.run_progress import run_progress
 from rdr.trajectories import record_trajectories, save_trajectories, supported, trajectory_file
 
 devices.set_cublas_workspace()  # entry points other than rdr.cli (which sets it before torch loads)
@@ -167,8 +167,7 @@ class Trainer:
         b, p = self.budget, self.progress
         start_time, start_step = time.perf_counter(), p.step
         self.started_at = start_time  # an interrupted attempt's wall time is measured from here too
-        bar = tqdm(total=b.total_steps, initial=p.step, disable=not self.cfg.progress, unit="step",
-                   dynamic_ncols=True, mininterval=1.0, desc=f"{self.cfg.algo.name} {self.cfg.env.name}")
+        bar = run_progress(b.total_steps, p.step, f"{self.cfg.algo.name} {self.cfg.env.name}", self.cfg.progress)
         while p.step < b.total_steps:
             if p.step < b.start_steps:
                 action = self.env.action_space.sample()
@@ -194,9 +193,9 @@ class Trainer:
                 elapsed = time.perf_counter() - start_time
                 self.log_eval(elapsed, (p.step - start_step) / max(elapsed, 1e-9))
                 self.record_trajectories_if_due()
-                bar.set_postfix(eval=f"{self.last_eval:.2f}", refresh=False)
+                bar.evaluated(p.step, self.last_eval)
             if p.step % 100 == 0 or p.step == b.total_steps:
-                bar.update(p.step - bar.n)
+                bar.advance(p.step)
             if p.step % b.checkpoint_every == 0 and p.step < b.total_steps:
                 self.save_checkpoint()
             if after_step is not None:

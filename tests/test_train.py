@@ -2,6 +2,9 @@
 
 import hashlib
 import json
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -9,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import compose_config
+from helpers import ROOT, SMOKE, compose_config
 
 import rdr.lifecycle as lifecycle
 import rdr.train as train
@@ -269,3 +272,17 @@ def test_unknown_algorithm_lists_the_choices():
 
     with pytest.raises(MissingConfigException, match="darc"):
         compose_config("algo=nonsense")
+
+
+def test_a_run_whose_stderr_is_a_file_logs_one_line_per_evaluation_not_a_bar(tmp_path):
+    log = tmp_path / "run.log"
+    with open(log, "w") as stderr:
+        done = subprocess.run([sys.executable, str(ROOT / "launch.py"), *SMOKE, "progress=true",
+                               f"run_root={tmp_path / 'runs'}"], cwd=tmp_path, stderr=stderr, stdout=subprocess.PIPE,
+                              text=True, timeout=600)
+    text = log.read_text()
+    assert done.returncode == 0, text[-3000:]
+    assert "\r" not in text and "Traceback" not in text
+    steps = re.findall(r"^darc nav2d_v1: step (\d+)/300 \(\d+%\), eval -?\d+\.\d\d, \d+ steps/s", text, re.M)
+    assert steps == ["100", "200", "300"], text
+    assert text.count("left") == 2  # none after the last evaluation
