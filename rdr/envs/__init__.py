@@ -7,6 +7,7 @@ locomotion tasks are gymnasium's own -v5 ids (the paper used -v2 through mujoco-
 from __future__ import annotations
 
 import inspect
+import sys
 import warnings
 from collections.abc import Mapping
 from typing import Any
@@ -44,6 +45,25 @@ ENV_IDS: tuple[str, ...] = LOCOMOTION_IDS + NAVIGATION_IDS
 for _env_id, _entry_point in _NAV_ENTRY_POINTS.items():
     if _env_id not in gym.registry:  # importing twice must not re-register (gymnasium warns)
         gym.register(_env_id, entry_point=_entry_point, max_episode_steps=DEFAULT_HORIZON)
+
+
+# MuJoCo deprecates the compiler attribute settotalmass, which gymnasium's half_cheetah.xml still sets: the asset is
+# gymnasium's, and rescaling its masses by hand could change the model the paper's task is. MuJoCo prints the warning
+# at every load and appends it to ./MUJOCO_LOG.TXT; this drops exactly that warning and prints any other as MuJoCo
+# would (to stderr, without the log file).
+_SETTOTALMASS = "compiler attribute 'settotalmass' is deprecated"
+
+
+def _mujoco_warning(message: str) -> None:
+    if not message.startswith(_SETTOTALMASS):
+        print(f"WARNING: {message}", file=sys.stderr)
+
+
+def _quiet_settotalmass() -> None:
+    import mujoco  # here, not at the top: importing rdr.envs loads no simulator
+
+    if mujoco.get_mju_user_warning() is not _mujoco_warning:
+        mujoco.set_mju_user_warning(_mujoco_warning)
 
 
 def _env_creator(env_id: str) -> Any:
@@ -112,6 +132,7 @@ def make_env(
         raise ValueError(f"max_episode_steps={max_episode_steps!r} is not allowed; give an int >= 1 or None")
     if task_mode is not None:
         kwargs["task_mode"] = task_mode
+    _quiet_settotalmass()
     with warnings.catch_warnings():
         # gymnasium reads Nav2D-v1 and Nav2D-v2 as two versions of one env and calls v1 out of date;
         # they are two different tasks of the paper
