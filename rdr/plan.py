@@ -21,10 +21,9 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from rdr import checkpoint, migrate
-from rdr.config import actor_count, cpu_count
+from rdr.config import Config, actor_count, cpu_count
 from rdr.identity import RunDirectoryConflict, identity_of
 from rdr.lifecycle import skip_reason
-from rdr.rates import SOURCE as REFERENCE_SOURCE
 from rdr.rates import Rate, reference_rate
 from rdr.records import RESULT, RunDirectory, run_dirs_under
 from rdr.validation import resolve_device, task_config
@@ -44,6 +43,7 @@ class JobPlan:
     total_steps: int
     rate: Rate | None  # None: completed, refused, or no rate known
     detail: str = ""
+    seed: int | None = None
 
     @property
     def runs(self) -> bool:
@@ -72,13 +72,13 @@ def job_dir(cfg: DictConfig) -> Path:
     return (Path(sweep.dir) / str(sweep.subdir)).absolute()
 
 
-def shared_directories(jobs: Sequence[Sequence[str]], configs: Sequence[DictConfig]) -> list[str]:
+def shared_directories(jobs: Sequence[Sequence[str]], run_dirs: Sequence[Path]) -> list[str]:
     """For each run directory that two or more jobs of one sweep would train in (they differ only in runtime keys,
     which the directory leaves out), a line naming it and the jobs: launched in parallel the second one would be
     refused as busy, one after the other it would be skipped as completed with the other's settings."""
     by_dir: dict[Path, list[str]] = {}
-    for job, cfg in zip(jobs, configs):
-        by_dir.setdefault(job_dir(cfg), []).append(" ".join(job))
+    for job, run_dir in zip(jobs, run_dirs):
+        by_dir.setdefault(run_dir, []).append(" ".join(job))
     return [f"  {path}\n" + "".join(f"    {job}\n" for job in shared) for path, shared in by_dir.items()
             if len(shared) > 1]
 
@@ -170,9 +170,13 @@ def rates_by_threads(result: dict) -> dict[int, float]:
 def plan_job(overrides: list[str], cfg: DictConfig, priced: bool = True) -> JobPlan:
     """The plan of one composed job (cfg includes its hydra node); `priced=False` skips the cost estimate (a
     real sweep needs only the state)."""
-    config = task_config(cfg)
+    return plan_checked(overrides, task_config(cfg), job_dir(cfg), priced)
+
+
+def plan_checked(overrides: list[str], config: Config, run_dir: Path, priced: bool = True) -> JobPlan:
+    """plan_job of a job whose typed config and run directory the caller has (the sweeper, which checked them)."""
     n_actors = actor_count(config.n_actors, config.algo.default_actors)
-    directory = RunDirectory(job_dir(cfg))
+    directory = RunDirectory(run_dir)
     device_type = resolve_device(config.device, here=False).type  # part of the identity, as run() decides it
     identity = identity_of(config, n_actors, device_type)
     old = migrate.find_old(directory, config, identity)
@@ -186,8 +190,8 @@ def plan_job(overrides: list[str], cfg: DictConfig, priced: bool = True) -> JobP
         root = Path(config.run_root).absolute()
         threads = config.threads or cpu_count()  # null: torch's default, one thread per core it may use
         rate = measured_rates(root).get((config.algo.name, config.env.name, n_actors, threads)) or \
-            reference_rate(config.algo.name, n_actors, threads)
-    return JobPlan(tuple(overrides), directory.path, state, step, config.budget.total_steps, rate, detail)
+            reference_rate(config.algo.name, n_actors, threads, config.env.id)
+    return JobPlan(tuple(overrides), directory.path, state, step, config.budget.total_steps, rate, detail, config.seed)
 
 
 def launcher_parallelism(hydra_cfg: DictConfig, jobs: int) -> tuple[str, int]:
@@ -207,45 +211,3 @@ def launcher_parallelism(hydra_cfg: DictConfig, jobs: int) -> tuple[str, int]:
     if "submitit" in target:
         return "submitit (local)", int(OmegaConf.select(hydra_cfg, "sweeper.max_batch_size") or jobs)
     return "basic", 1
-
-
-def _hours(value: float | None) -> str:
-    if value is None:
-        return "?"
-    return f"{value:,.0f}" if value >= 1000 else f"{value:.3g}"
-
-
-def format_plan(plans: list[JobPlan], launcher: str, parallel: int) -> str:
-    """One line per job, then totals per state and the launcher's wall-clock estimate."""
-    sources: dict[str, int] = {}
-    lines = [f"dry run: {plural(len(plans), 'job')}; nothing was run and no directory was created"]
-    for plan in plans:
-        tag = ""
-        if plan.rate is not None:
-            tag = f"[{sources.setdefault(plan.rate.source, len(sources) + 1)}]"
-        elif plan.runs:
-            tag = "[no rate known]"
-        detail = f"  ({plan.detail})" if plan.detail else ""
-        cost = _hours(plan.cpu_hours) if plan.runs else "-"
-        lines.append(f"  {plan.state_text:<24} {cost:>8} CPU-h {tag:<5} {plan.run_dir}  "
-                     f"{' '.join(plan.overrides)}{detail}")
-    lines.append(f"estimates from (reference = {REFERENCE_SOURCE}, rdr/rates.py):")
-    lines += [f"  [{number}] {source}" for source, number in sources.items()]
-    lines.append("totals:")
-    for state in (NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY, REJECTED):
-        group = [p for p in plans if p.state == state]
-        if group:
-            cpu = [p.cpu_hours for p in group]
-            cost = f", {_hours(sum(cpu) if None not in cpu else None)} CPU-h" if state in (NEW, RESUME) else ""
-            refused = ", would be refused" if state in (CONFLICT, BUSY, REJECTED) else ""
-            lines.append(f"  {state}: {plural(len(group), 'job')}{cost}{refused}")
-    running = [p for p in plans if p.runs]
-    hours = [p.hours for p in running]
-    if None in hours:
-        wall = "unknown (a job has no rate)"
-    elif not running:
-        wall = "0 h: nothing to run"
-    else:  # jobs run `parallel` at a time; no schedule beats the longest job or the total spread evenly
-        wall = f"about {max(max(hours), sum(hours) / min(parallel, len(running))):.3g} h wall-clock"
-    lines.append(f"launcher {launcher}, {plural(parallel, 'job')} at a time: {len(running)} to run, {wall}")
-    return "\n".join(lines)

@@ -41,6 +41,7 @@ RELATIVE: dict[str, tuple[str, float]] = {
 }
 # Not measured: CEPG is priced as CMAES, the same CEM-RL loop.
 PROXY = {"cepg": "cmaes"}
+MEASURED_TASK = "HalfCheetah-v5"  # the one task of the table: any other task borrows its rates, and says so
 
 
 @dataclass(frozen=True)
@@ -50,13 +51,16 @@ class Rate:
     steps_per_s: float
     threads: int
     source: str
+    borrowed_for: str = ""  # the task this rate, measured on MEASURED_TASK, stands in for ("": its own)
 
 
-def reference_rate(algo: str, n_actors: int, threads: int | None) -> Rate | None:
+def reference_rate(algo: str, n_actors: int, threads: int | None, task: str = MEASURED_TASK) -> Rate | None:
     """The reference machine's rate for a run of `algo` with `n_actors` actors and `threads` torch threads
-    (None: the table's largest), or None for an algorithm the table cannot price. A RELATIVE method's rate is
-    its base's times the measured ratio (measured at one thread, applied at every count). Actor counts other
-    than the measured one are scaled linearly (an update's cost grows with the number of actor-critic pairs)."""
+    (None: the table's largest) on the gymnasium id `task`, or None for an algorithm the table cannot price. A
+    RELATIVE method's rate is its base's times the measured ratio (measured at one thread, applied at every count).
+    Actor counts other than the measured one are scaled linearly (an update's cost grows with the number of
+    actor-critic pairs). Every rate was measured on MEASURED_TASK: on another task it is borrowed, and the Rate
+    says for which (a task with larger observations, Humanoid's, runs slower)."""
     measured, ratio = RELATIVE.get(algo, (PROXY.get(algo, algo), 1.0))
     rows = {t: rate for (name, t), rate in MEASURED.items() if name == measured}
     if not rows:
@@ -71,4 +75,4 @@ def reference_rate(algo: str, n_actors: int, threads: int | None) -> Rate | None
     label += f", {plural(t, 'thread')}"
     if n_actors != ref_actors:
         label += f", scaled from {ref_actors} to {plural(n_actors, 'actor')}"
-    return Rate(rows[t] * ratio * ref_actors / n_actors, t, label)
+    return Rate(rows[t] * ratio * ref_actors / n_actors, t, label, "" if task == MEASURED_TASK else task)

@@ -271,10 +271,12 @@ def unresolvable(err: OmegaConfBaseException, cfg: DictConfig) -> ConfigError:
     return ConfigError(f"{written}: {text}")
 
 
-def task_config(cfg: DictConfig) -> Config:
+def task_config(cfg: DictConfig, own: bool = False) -> Config:
     """The run's config from a config as Hydra composes it for one job (without its hydra node), after checking
-    that every key is the schema's and that every value resolves (ConfigError otherwise)."""
-    task = cfg.copy()
+    that every key is the schema's and that every value resolves (ConfigError otherwise). `own`: cfg is a copy the
+    caller made for this and reads no more, so its hydra node is removed in place rather than the whole copied (a
+    sweep's check of every job, where that copy would cost as much as the rest)."""
+    task = cfg if own else cfg.copy()
     with open_dict(task):
         task.pop("hydra", None)
     check_keys(task)

@@ -35,3 +35,24 @@ def did_you_mean(name: str, known: Iterable[str], n: int = 3, cutoff: float = 0.
     """`; did you mean beta?` (or `beta or n_actors?`), or "" where nothing is close."""
     found = closest(name, known, n, cutoff)
     return f"; did you mean {' or '.join(found)}?" if found else ""
+
+
+def number_ranges(numbers: Iterable[int]) -> str:
+    """`0-4` for 0, 1, 2, 3, 4; `0-2, 5` for 0, 1, 2, 5: a list of seeds that cannot be read as a count."""
+    ranges: list[list[int]] = []
+    for n in sorted(set(numbers)):
+        if ranges and n == ranges[-1][1] + 1:
+            ranges[-1][1] = n
+        else:
+            ranges.append([n, n])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in ranges)
+
+
+def duration(hours: float) -> str:
+    """A time span in the unit a person plans with: `40 min`, `5.2 h`, `206 days` (3 significant digits at most)."""
+    if hours < 1:
+        return f"{max(1, round(hours * 60))} min"
+    if hours < 48:
+        return f"{hours:.3g} h"
+    days = hours / 24
+    return f"{days:.3g} days" if days < 1000 else f"{days:,.0f} days"

@@ -266,14 +266,15 @@ def test_soak(runs, tmp_path):
 
 
 def test_jobs_that_differ_only_in_a_runtime_key_are_named_before_launch(tmp_path):
-    """Point 10: the sweeper refuses them (hydra_plugins/rdr_sweeper: check_jobs) with this list."""
+    """Point 10: the sweeper refuses them (hydra_plugins/rdr_sweeper: check_and_plan) with this list."""
     from hydra import compose, initialize_config_dir
 
     jobs = [[f"run_root={tmp_path}", "sweep=s", f"threads={n}", "algo=td3", "beta=0"] for n in (1, 2)]
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         configs = [compose("config", overrides=job, return_hydra_config=True) for job in jobs]
         seed1 = compose("config", overrides=[*jobs[0], "seed=1"], return_hydra_config=True)
-    (line,) = plan.shared_directories(jobs, configs)
+    (line,) = plan.shared_directories(jobs, [plan.job_dir(c) for c in configs])
     assert line.splitlines()[1:] == [f"    {' '.join(job)}" for job in jobs]
-    assert plan.shared_directories([jobs[0], [*jobs[0], "seed=1"]], [configs[0], seed1]) == []
+    assert plan.shared_directories([jobs[0], [*jobs[0], "seed=1"]], [plan.job_dir(configs[0]), plan.job_dir(seed1)]) \
+        == []
     assert list(tmp_path.iterdir()) == []

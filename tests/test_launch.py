@@ -130,7 +130,8 @@ def test_the_quick_start_in_the_readmes_order_meets_no_refusal(tmp_path):
     assert five.returncode == 0, five.stderr[-3000:]
     assert "totals:\n  new: 30 jobs" in five.stdout and "conflict" not in five.stdout
     default = tmp_path / "runs" / "default" / "demo" / "darc" / "nav2d_v1" / "beta0.001-n2" / SMALL_SEGMENT / "seed0"
-    assert any(line.split()[:1] == ["new"] and str(default) in line for line in five.stdout.splitlines())
+    cell = f"{default.parent.relative_to(tmp_path / 'runs' / 'default' / 'demo')}  seeds 0-4"  # 30 jobs: by cell
+    assert any(line.split()[:2] == ["5", "new"] and line.endswith(cell) for line in five.stdout.splitlines())
     assert len(list((tmp_path / "runs" / "default" / "smoke").rglob("result.json"))) == 4
     assert not (tmp_path / "runs" / "default" / "demo").exists()
 

@@ -22,10 +22,11 @@ LAYERS = (
     ("methods, and what the loop records or reports", ("rdr.algos", "rdr.selective", "rdr.trajectories",
                                                         "rdr.tracking", "rdr.actor_eval")),
     ("validation, and a run's parts built from its config", ("rdr.validation", "rdr.build")),
-    ("the training loop", ("rdr.train",)),
+    ("the training loop", ("rdr.train", "rdr.run_progress")),
     ("the run's lifecycle", ("rdr.lifecycle",)),
     ("entry points: launch, sweep, dry run, tuner, loaders, renderer",
-     ("rdr.cli", "rdr.hydra_config", "rdr.hydra_errors", "rdr.plan", "rdr.progress", "rdr.runs", "rdr.render",
+     ("rdr.cli", "rdr.hydra_config", "rdr.hydra_errors", "rdr.plan", "rdr.plan_text", "rdr.progress", "rdr.runs",
+      "rdr.render",
       "rdr.tune", "hydra_plugins", "analysis.cli", "analysis.__main__", "analysis.export")),
 )
 

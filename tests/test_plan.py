@@ -15,13 +15,16 @@ import pytest
 import torch
 from helpers import CONF, ROOT, compose_config
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 import rdr.lifecycle as lifecycle
 import rdr.train as train
-from rdr import checkpoint, plan, rates
+from rdr import checkpoint, plan, plan_text, rates
 from rdr.identity import RunDirectoryConflict
 from rdr.records import RunDirectory
+from rdr.wording import duration, number_ranges
 
+DRY = "hydra.sweeper.dry_run=true"
 SEGMENT = "algo.batch_size=8,algo.hidden=[8],env.max_episode_steps=50"  # Hydra's override_dirname of the extras
 
 
@@ -108,9 +111,37 @@ def test_dry_run_of_a_slurm_sweep_reports_each_job_and_creates_nothing(sweep_dir
     assert "[1]" in line(1) and "[1]" in line(2)
     for state in ("new: 1 job", "resume: 1 job", "completed: 1 job", "conflicting config: 1 job, would"):
         assert f"  {state}" in out
-    wall = re.search(r"launcher SLURM \(the smaller of array_parallelism 64 and cluster_parallelism 1\), 1 job "
-                     r"at a time: 2 to run, about (\S+) h wall-clock", out)
-    assert float(wall.group(1)) == pytest.approx(400 * per_step / completed["torch_threads"], rel=0.01)
+    wall = duration(400 * per_step / completed["torch_threads"])
+    assert out.endswith("launcher SLURM (the smaller of array_parallelism 64 and cluster_parallelism 1), 1 job at a "
+                        f"time: 2 to run, about {wall} wall-clock\n")
+
+
+SHAPED_JOBS = [  # (job overrides) as a sweep gives them; the first two share a shape
+    ["experiment=table1", "algo=darc", "env=hopper", "beta=0.001", "seed=3"],
+    ["experiment=table1", "algo=darc", "env=hopper", "beta=0", "seed=4", "budget.total_steps=3000"],
+    ["algo=td3", "beta=0", "logger=[csv,tensorboard]", "threads=1", "env.max_episode_steps=50"],
+    ["algo=serda", "+algo.base_params.nu=0.2", "algo.hidden=[8]", "sweep=s"],
+    ["env=nav2d_v1", "+env.kwargs.goal=[0.1,0.1]", "launcher=slurm", "seed=2"],
+    ["algo=cal", "hydra.job.name=other", "seed=1"],  # a hydra key: composed in full
+]
+
+
+def test_a_job_composed_from_its_shape_is_the_config_hydra_composes_for_it(tmp_path):
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    from hydra_plugins.rdr_sweeper.job_configs import JobConfigs
+
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("config", [DRY, f"run_root={tmp_path}"], RunMode.MULTIRUN)
+        configs = JobConfigs(loader, master)
+        for job in SHAPED_JOBS + SHAPED_JOBS[:1]:  # the first again: its shape's copy was not changed
+            ours, hydras = configs.compose(job), loader.load_sweep_config(master, job)
+            assert OmegaConf.to_yaml(ours) == OmegaConf.to_yaml(hydras), job
+            assert plan.job_dir(ours) == plan.job_dir(hydras), job
+        assert len(configs.shapes) == 4
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_jobs_without_completed_runs_are_priced_from_the_reference_table(tmp_path):
@@ -142,12 +173,41 @@ def test_totals_and_the_launchers_wall_clock(tmp_path):
 
     plans = [job_plan("new", 1.0), job_plan("new", 2.0), job_plan("resume", 1.0, step=500),
              job_plan("completed", None), job_plan("conflicting config", None)]
-    out = plan.format_plan(plans, "joblib", 2)
+    out = plan_text.format_plan(plans, "joblib", 2)
     assert "  new: 2 jobs, 3 CPU-h" in out and "  resume: 1 job, 0.5 CPU-h" in out
     assert "  completed: 1 job\n" in out and "  conflicting config: 1 job, would be refused" in out
-    assert out.endswith("launcher joblib, 2 jobs at a time: 3 to run, about 2 h wall-clock")  # the 2 h job
-    unknown = plan.format_plan([plan.JobPlan(("x=1",), tmp_path, "new", 0, 10, None)], "basic", 1)
-    assert "[no rate known]" in unknown and "unknown (a job has no rate)" in unknown
+    assert out.endswith("launcher joblib, 2 jobs at a time: 3 to run, about 2 h wall-clock (3.5 h one job at a "
+                        "time)")  # the 2 h job
+    unknown = plan_text.format_plan([plan.JobPlan(("x=1",), tmp_path, "new", 0, 10, None)], "basic", 1)
+    assert "[no rate known]" in unknown and "wall-clock unknown (a job has no rate)" in unknown
+
+
+def test_durations_read_in_minutes_hours_or_days_and_seeds_as_ranges():
+    assert [duration(h) for h in (0.001, 0.5, 5.24, 47, 4950, 4950 / 64, 30_000)] == \
+        ["1 min", "30 min", "5.24 h", "47 h", "206 days", "3.22 days", "1,250 days"]
+    assert [number_ranges(s) for s in ([0, 1, 2, 3, 4], [4, 0, 1, 2, 5], [3])] == ["0-4", "0-2, 4-5", "3"]
+
+
+def test_a_big_sweep_is_planned_by_cell_quickly_and_every_job_on_request(tmp_path):
+    """Table I through launch.py: 280 jobs in 56 cells of 5 seeds, costs in days, the borrowed rates labelled."""
+    command = [sys.executable, str(ROOT / "launch.py"), "-m", "experiment=table1", DRY, f"run_root={tmp_path}"]
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
+    out = done.stdout
+    assert out.startswith("dry run: 280 jobs;") and f"56 cells under {tmp_path / 'table1' / 'paper'} " in out
+    cells = [line for line in out.splitlines() if line.endswith("seeds 0-4")]
+    assert len(cells) == 56 and all(line.split()[:2] == ["5", "new"] for line in cells), out
+    assert " darc/humanoid/beta0.001-n2  seeds 0-4" in out
+    assert re.search(r"^  5 new .* CPU-h \[\d+\]\* +darc/humanoid/beta0.001-n2  seeds 0-4$", out, re.M), out
+    assert re.search(r"^  5 new .* CPU-h \[\d+\] +darc/halfcheetah/beta0.001-n2  seeds 0-4$", out, re.M), out
+    assert "  * borrowed: the reference was measured on HalfCheetah-v5 only, not on Hopper-v5, Humanoid-v5, " \
+           "Walker2d-v5" in out
+    assert re.search(r"launcher basic, 1 job at a time: 280 to run, about \d+ days wall-clock$", out.strip())
+    assert "e+" not in out and "seed0" not in out and "settotalmass" not in done.stderr + out
+    assert list(tmp_path.iterdir()) == []
+    every = subprocess.run([*command, "hydra.sweeper.list_jobs=true"], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=600)
+    assert every.returncode == 0 and len(re.findall(r"^  new .*/seed\d  ", every.stdout, re.M)) == 280
 
 
 def test_launcher_parallelism_comes_from_the_launcher_config():

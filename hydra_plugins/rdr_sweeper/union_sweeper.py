@@ -19,7 +19,9 @@ anywhere in a sweep (a negative beta, TD3 with RDR, an actor count an algorithm 
 before any compute, with the job's overrides in the message. This is the platform's default sweeper.
 
 `hydra.sweeper.dry_run=true` stops after that check: it prints each job's run directory, state and
-estimated cost (rdr/plan.py) and runs nothing, creating no directory. A real sweep hands the launcher only
+estimated cost (rdr/plan.py; a big sweep by cell, each job with `hydra.sweeper.list_jobs=true`: rdr/plan_text.py)
+and runs nothing, creating no directory. Each config shape (the choice of config groups) is composed once
+(job_configs.py), so checking Table I's 280 jobs takes seconds. A real sweep hands the launcher only
 the jobs that would train: completed runs (and diverged ones, unless `retry` is given) are decided by the
 dry run's own rdr.plan.job_state, counted as skipped and never submitted, so a rerun of a finished sweep
 on SLURM queues nothing.
@@ -48,6 +50,7 @@ class UnionSweeperConf:
     params: Optional[dict[str, str]] = None  # noqa: UP045
     grids: list[dict[str, Any]] = field(default_factory=list)  # values: sweep strings or scalars
     dry_run: bool = False  # print what each job would do and cost; run nothing
+    list_jobs: bool = False  # a dry run of a big sweep shows a line per cell; this, a line per job
 
 
 ConfigStore.instance().store(group="hydra/sweeper", name="union", node=UnionSweeperConf, provider="rdr")
@@ -55,10 +58,10 @@ ConfigStore.instance().store(group="hydra/sweeper", name="union", node=UnionSwee
 
 class UnionSweeper(BasicSweeper):
     def __init__(self, max_batch_size: Optional[int], params: Any = None, grids: Any = None,  # noqa: UP045
-                 dry_run: bool = False) -> None:
+                 dry_run: bool = False, list_jobs: bool = False) -> None:
         super().__init__(max_batch_size=max_batch_size, params=params)
         self.grids = [dict(grid) for grid in grids or []] or [{}]
-        self.dry_run = dry_run
+        self.dry_run, self.list_jobs = dry_run, list_jobs
         self._jobs: list[list[str]] = []
 
     def expand(self, arguments: list[str]) -> list[list[str]]:
@@ -75,15 +78,15 @@ class UnionSweeper(BasicSweeper):
         return jobs
 
     def sweep(self, arguments: list[str]):
-        from rdr import plan, progress
+        from rdr import plan, plan_text, progress
         from rdr.validation import check_resolves
 
         self._jobs = self.expand(arguments)
-        configs = self.check_jobs(self._jobs)
         check_resolves(self.config, "hydra.sweep.dir")
-        plans = self.plan_jobs(configs)
+        plans = self.check_and_plan(self._jobs)
         if self.dry_run:
-            print(plan.format_plan(plans, *plan.launcher_parallelism(self.config.hydra, len(plans))))
+            print(plan_text.format_plan(plans, *plan.launcher_parallelism(self.config.hydra, len(plans)),
+                                        every_job=self.list_jobs))
             return []
         sweep_dir = Path(self.config.hydra.sweep.dir)
         progress.start(sweep_dir, len(self._jobs))  # the count of its progress lines
@@ -97,44 +100,57 @@ class UnionSweeper(BasicSweeper):
             progress.print_closing_count(sweep_dir)  # Hydra skips on_multirun_end, which prints it otherwise
             raise
 
-    def check_jobs(self, jobs: list[list[str]]) -> list:
-        """Every job's composed config, after checking each; raises naming every invalid job."""
-        from rdr.plan import shared_directories
-        from rdr.validation import ConfigError, check_composed  # the training side owns what is valid
+    def check_and_plan(self, jobs: list[list[str]]) -> list:
+        """What each job would do (rdr.plan.plan_job), as the dry run prints it and the real sweep filters on, after
+        checking every job's composed config; raises naming every invalid job."""
+        from hydra_plugins.rdr_sweeper.job_configs import JobConfigs
+        from rdr.plan import plan_checked, shared_directories
+        from rdr.validation import ConfigError, validate  # the training side owns what is valid
 
-        problems, configs = [], []
+        problems, plans = [], []
         # SLURM jobs train on the cluster's nodes: a GPU there is checked by the job, not on this (login) node
         device_here = "Slurm" not in str(OmegaConf.select(self.config, "hydra.launcher._target_") or "")
+        configs = JobConfigs(self.hydra_context.config_loader, self.config)
         for job in jobs:
-            cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(job))
-            configs.append(cfg)
-            try:
-                with job_hydra_config(cfg):
-                    check_composed(cfg, device_here)
-            except ConfigError as err:
-                problems.append(f"  {' '.join(job)}\n    {err}")
+            cfg = configs.compose(job)
+            with job_hydra_config(cfg):
+                try:
+                    run_dir, config = run_dir_and_config(cfg)
+                    validate(config, device_here)
+                except ConfigError as err:
+                    problems.append(f"  {' '.join(job)}\n    {err}")
+                    continue
+                if not problems:  # a sweep with an invalid job is refused: no plan is needed
+                    plans.append(plan_checked(job, config, run_dir, priced=self.dry_run))
         if problems:
             raise ConfigError(f"{len(problems)} of {len(jobs)} jobs of this sweep are invalid; nothing was run:\n"
                               + "\n".join(problems))
-        shared = shared_directories(jobs, configs)
+        shared = shared_directories(jobs, [p.run_dir for p in plans])
         if shared:
             raise ConfigError("jobs of this sweep differ only in runtime keys (threads, device, logger, ...), so they "
                               "would train in one run directory; nothing was run:\n" + "".join(shared)
                               + "Sweep a runtime key in separate launches, or drop it from the sweep.")
-        return configs
-
-    def plan_jobs(self, configs: list) -> list:
-        """What each job would do (rdr.plan.plan_job), as the dry run prints it and the real sweep filters on."""
-        from rdr.plan import plan_job
-
-        plans = []
-        for job, cfg in zip(self._jobs, configs):
-            with job_hydra_config(cfg):
-                plans.append(plan_job(job, cfg, priced=self.dry_run))
         return plans
 
     def split_arguments(self, overrides, max_batch_size):  # called by BasicSweeper.sweep in place of its own
         return list(self.split_overrides_to_chunks(self._jobs, max_batch_size)) if self._jobs else []
+
+
+def run_dir_and_config(cfg: DictConfig) -> tuple:
+    """A job's run directory and typed config (rdr.validation.task_config), which takes the hydra node from cfg, this
+    job's own copy, instead of copying it: so the directory, which the hydra node names, is read first. A value the
+    directory needs that does not resolve is refused as task_config words it."""
+    from omegaconf.errors import OmegaConfBaseException
+
+    from rdr.plan import job_dir
+    from rdr.validation import task_config
+
+    try:
+        run_dir = job_dir(cfg)
+    except OmegaConfBaseException:
+        task_config(cfg)  # raises the ConfigError that names the value
+        raise
+    return run_dir, task_config(cfg, own=True)
 
 
 @contextmanager
