@@ -6,6 +6,7 @@ standard deviation (ddof = 1) over those seeds, as in the paper's captions.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -48,11 +49,24 @@ def _legend_or_empty(ax: Axes) -> None:
         ax.text(0.5, 0.5, "no completed runs", ha="center", va="center", transform=ax.transAxes)
 
 
+def spread(runs: Sequence[Run]) -> str:
+    """What a curve's band is, as the title says it: the std over seeds only where a curve has more than one."""
+    seeds = Counter(r.key for r in runs if r.status == "completed").values()
+    if not seeds or max(seeds) < 2:
+        return "one seed per curve (no spread to show)"
+    fewest, most = min(seeds), max(seeds)
+    return f"mean ± std over {most if fewest == most else f'{fewest}-{most}'} seeds"
+
+
 def _curve_panel(ax: Axes, frame: pd.DataFrame, algo: str, env: str, betas: Sequence[float]) -> None:
+    """X and Ours+X in one panel; one of them without runs is named as absent, so a lone curve is not read as a
+    comparison."""
     n_actors = PAPER_N_ACTORS.get(algo)
+    absent = []
     for beta in betas:
         sel = frame[(frame.algo == algo) & (frame.env == env) & (frame.beta == beta) & (frame.n_actors == n_actors)]
         if sel.empty:
+            absent.append(method_label(algo, beta))
             continue
         by_step = sel.groupby("step")["value"]
         std = by_step.std(ddof=DDOF).fillna(0.0)
@@ -67,6 +81,8 @@ def _curve_panel(ax: Axes, frame: pd.DataFrame, algo: str, env: str, betas: Sequ
     ax.set_title(f"{algo_label(algo)} · {env_label(env)}", fontsize=9)
     ax.set_xlabel("environment steps")
     _legend_or_empty(ax)
+    if ax.lines and absent:
+        ax.text(0.02, 0.02, f"no {' or '.join(absent)} runs", transform=ax.transAxes, fontsize=7, va="bottom")
 
 
 def curve_grid(
@@ -88,7 +104,7 @@ def learning_curves(runs: Sequence[Run], spec: CurveFigureSpec) -> Figure:
     check_overlap(f"figure {spec.number}", spec.cells(), {r.key for r in runs})
     check_paper_cells(f"figure {spec.number}", runs, spec.cells())
     fig = curve_grid(runs, spec.algos, spec.envs, spec.beta, "return_mean", "episode return")
-    fig.suptitle(f"Fig. {spec.number} (reproduction): episode return, mean ± std over seeds")
+    fig.suptitle(f"Fig. {spec.number} (reproduction): episode return, {spread(runs)}")
     return fig
 
 
@@ -108,7 +124,7 @@ def diversity_curves(runs: Sequence[Run], metric: str, beta: float) -> Figure:
     algos = sorted({r.algo for r in multi})
     envs = sorted({r.env for r in multi})
     fig = curve_grid(multi, algos, envs, beta, metric, metric)
-    fig.suptitle(f"Actor diversity: {column_label(metric)}, mean ± std over seeds")
+    fig.suptitle(f"Actor diversity: {column_label(metric)}, {spread(multi)}")
     return fig
 
 
@@ -129,7 +145,7 @@ def mechanism_curves(runs: Sequence[Run], beta: float) -> Figure:
             _curve_panel(ax, frames[metric], algo, env, (0.0, beta))
             ax.set_title(f"{algo_label(algo)} · {env_label(env)}: {label}", fontsize=9)
     fig.suptitle("What RDR does to the actors' units: phi cosine, dead units, unit overlap per hidden layer "
-                 "(docs/behaviour.md), mean ± std over seeds")
+                 f"(docs/behaviour.md), {spread(multi)}")
     return fig
 
 

@@ -94,7 +94,7 @@ def _wrap_to(text: Text, room: float, renderer) -> bool:
     content = " ".join(text.get_text().split())
     longest = max(len(line) for line in text.get_text().splitlines())
     chars = max(8, int(longest * 0.92 * min(room / max(extent.width, 1.0), 1.0)))
-    wrapped = textwrap.fill(content, width=chars)
+    wrapped = textwrap.fill(content, width=chars, break_long_words=False, break_on_hyphens=False)  # Ours+DARC whole
     if wrapped == text.get_text():
         return False
     text.set_text(wrapped)

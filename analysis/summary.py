@@ -10,6 +10,7 @@ import pandas as pd
 from analysis.cells import Grouping, check_keys, group_runs, label_value
 from analysis.runs import STATUSES, RunSet
 from analysis.stats import DDOF
+from rdr.wording import number_ranges
 
 CELL_KEYS = ("algo", "env", "beta", "n_actors")
 
@@ -20,7 +21,8 @@ def status_frame(runset: RunSet, by: Sequence[str] = CELL_KEYS) -> tuple[pd.Data
     rows = []
     for values, runs in grouping.groups.items():
         counts = Counter(r.status for r in runs)
-        seeds = ",".join(map(str, sorted(r.seed for r in runs)))
+        seeds = sorted(r.seed for r in runs)  # a range, or "seed 3": a lone number would read as a count
+        seeds = number_ranges(seeds) if len(set(seeds)) > 1 else f"seed {seeds[0]}"
         rows.append([*map(_shown, values), *(counts[s] for s in STATUSES), seeds])
     return pd.DataFrame(rows, columns=[*grouping.keys, *STATUSES, "seeds"]), grouping
 

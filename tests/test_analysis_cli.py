@@ -60,14 +60,16 @@ def test_table_of_another_grid_says_what_it_found(sweep, capsys):
 def test_status_counts_and_errors(sweep, tmp_path, capsys):
     assert main(["status", str(sweep)]) == 0
     out = capsys.readouterr().out
-    assert "| cal | nav2d_v1 | 0.001 | 2 | 5 | 0 | 0 | 0 | 0 | 0 | 0,1,2,3,4 |" in out
-    assert "| darc | ant_nav | 0.01 | 2 | 0 | 1 | 0 | 1 | 0 | 0 | 0,1 |" in out
+    assert "| cal | nav2d_v1 | 0.001 | 2 | 5 | 0 | 0 | 0 | 0 | 0 | 0-4 |" in out
+    assert "| darc | ant_nav | 0.01 | 2 | 0 | 1 | 0 | 1 | 0 | 0 | 0-1 |" in out
     assert "17 runs: 15 completed, 1 running, 0 interrupted, 1 failed, 0 diverged, 0 pruned; 0 unreadable" in out
     assert "failed: " in out and "seed0: RuntimeError: CUDA OOM" in out and "more" not in out
     write_run(tmp_path / "one", "cal", "nav2d_v1", 0.0, 0, final=-1.0)
     assert main(["status", str(tmp_path / "one")]) == 0
+    out = capsys.readouterr().out
     assert "\n1 run: 1 completed, 0 running, 0 interrupted, 0 failed, 0 diverged, 0 pruned; 0 unreadable run " \
-           "directories skipped\n" in capsys.readouterr().out
+           "directories skipped\n" in out
+    assert "| 0 | 0 | seed 0 |" in out  # one seed: named, not a bare 0 that reads as a count
 
 
 def test_status_gives_an_eta_from_the_unfinished_runs_rates(tmp_path, capsys):

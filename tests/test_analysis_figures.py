@@ -6,6 +6,7 @@ from synthetic_runs import STEPS, curve, write_run
 
 from analysis.figures import actor_count, diversity_curves, learning_curves, save_figure
 from analysis.grids import ACTOR_COUNT_FIGURE, CURVE_FIGURES, GridMismatchError
+from analysis.layout import figure_legend, new_figure
 from analysis.runs import load_runs
 
 
@@ -77,3 +78,30 @@ def test_figure_of_another_grid_is_refused(tmp_path):
     write_run(tmp_path, "cal", "hopper", 0.0, 0, final=1.0)
     with pytest.raises(GridMismatchError, match="figure 4"):
         learning_curves(load_runs([tmp_path]).runs, CURVE_FIGURES[4])
+
+
+def test_the_diversity_figure_says_when_it_has_one_seed_and_no_baseline(tmp_path):
+    write_run(tmp_path, "darc", "hopper", 0.001, 0, final=1.0, phi_cosine=0.2)
+    fig = diversity_curves(load_runs([tmp_path]).runs, "phi_cosine", beta=0.001)
+    (ax,) = fig.get_axes()
+    assert fig._suptitle.get_text().endswith("one seed per curve (no spread to show)")
+    assert [line.get_label() for line in ax.get_lines()] == ["Ours+DARC"]
+    assert [t.get_text() for t in ax.texts] == ["no DARC runs"]
+    for seed in (0, 1):
+        write_run(tmp_path, "darc", "hopper", 0.0, seed, final=1.0, phi_cosine=0.9)
+    write_run(tmp_path, "darc", "hopper", 0.001, 1, final=1.0, phi_cosine=0.3)
+    fig = diversity_curves(load_runs([tmp_path]).runs, "phi_cosine", beta=0.001)
+    assert fig._suptitle.get_text().endswith("mean ± std over 2 seeds") and not fig.get_axes()[0].texts
+
+
+def test_a_legend_that_must_wrap_breaks_between_words_never_inside_one(tmp_path):
+    fig = new_figure(2.0, 2.0)
+    ax = fig.subplots()
+    labels = ["Ours+DARC", "Ours+SERDA-DARC with beta=0.001 and n_actors=2 over many words"]
+    for label in labels:
+        ax.plot([0, 1], [0, 1], label=label)
+    figure_legend(fig, *ax.get_legend_handles_labels(), max_cols=2)
+    save_figure(fig, tmp_path, "narrow")
+    words = {word for label in labels for word in label.split()}
+    shown = [text.get_text() for text in fig.legends[0].get_texts()]
+    assert shown != labels and all(set(text.split()) <= words for text in shown), shown  # wrapped, words whole
