@@ -1,6 +1,7 @@
 """Hydra's refusals of a user's choice, in the platform's words, wherever Hydra composes a config (a launch, every
 job of a sweep, the tuner, `analysis export`):
 
+- an override of a value the key's type refuses (seed=abc): the override and the schema's reason, as Hydra words it.
 - an override of a key the config lacks: Hydra ends with "To append to your config use +KEY=VALUE", and following
   it gives a run without the key (+ adds a key that nothing reads; rdr.validation refuses that too). In its place:
   the key, the closest known keys, and what + is for.
@@ -28,7 +29,7 @@ from hydra._internal.config_loader_impl import ConfigLoaderImpl
 from hydra.core.override_parser.types import Override
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import DictConfig, open_dict
-from omegaconf.errors import ConfigAttributeError, ConfigKeyError
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
 
 from rdr.confhelp import GROUPS
 from rdr.validation import ConfigError, keys_of, unknown_keys
@@ -37,6 +38,10 @@ from rdr.wording import did_you_mean
 
 class UnknownKeyError(ConfigError, ConfigCompositionException):
     """An override of a key the config lacks."""
+
+
+class BadValueError(ConfigError, ConfigCompositionException):
+    """An override whose value the key's type refuses."""
 
 
 class UnknownOptionError(MissingConfigException, ConfigError):
@@ -54,10 +59,13 @@ def install() -> None:
             apply(overrides, cfg)
         except ConfigCompositionException as err:
             cause = err.__cause__
-            if not isinstance(cause, (ConfigAttributeError, ConfigKeyError)) or not cause.full_key:
-                raise
-            override = next((o for o in overrides if o.key_or_group == cause.full_key), None)
+            key = getattr(cause, "full_key", None)
+            override = next((o for o in overrides if key and o.key_or_group == key), None)
             if override is None or override.is_hydra_override():
+                raise
+            if isinstance(cause, ValidationError):  # seed=abc: the schema's type refuses the value
+                raise BadValueError(f"{override.input_line}: {str(cause.msg).splitlines()[0]}") from None
+            if not isinstance(cause, (ConfigAttributeError, ConfigKeyError)):
                 raise
             task = cfg.copy()
             with open_dict(task):
