@@ -50,7 +50,7 @@ class Sources:
         borrowed = sorted(self.borrowed - {""})
         if borrowed:
             lines.append(f"  * borrowed: the reference was measured on {MEASURED_TASK} only, not on "
-                         f"{', '.join(borrowed)} (a task with larger observations runs slower)")
+                         f"{', '.join(borrowed)} (a task's speed differs with its observation size and physics)")
         return lines
 
 
