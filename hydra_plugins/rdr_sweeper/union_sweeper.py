@@ -136,7 +136,7 @@ class UnionSweeper(BasicSweeper):
         return list(self.split_overrides_to_chunks(self._jobs, max_batch_size)) if self._jobs else []
 
 
-def run_dir_and_config(cfg: DictConfig) -> tuple:
+def run_dir_and_config(cfg: DictConfig) -> tuple[Path, Any]:
     """A job's run directory and typed config (rdr.validation.task_config), which takes the hydra node from cfg, this
     job's own copy, instead of copying it: so the directory, which the hydra node names, is read first. A value the
     directory needs that does not resolve is refused as task_config words it."""
