@@ -26,6 +26,9 @@ from analysis.tables import ALPHA
 from rdr.run_record import Status
 
 CELL_KEYS = ("env", "algo", "beta", "n_actors")
+MIN_SEEDS = 3
+"""The completed seeds a cell needs for a bootstrap interval and a comparison: two seeds resample to three means,
+whose percentile interval is the two values themselves, not an interval of 95%."""
 RESCORINGS = ("best_critic", "actor_mean")
 ROMAN = {1: "I", 2: "II", 3: "III"}
 
@@ -63,7 +66,8 @@ class ReportCell:
     """The keys besides these four in which cells differ, as key=value text ("" when none)."""
     runs: tuple[Run, ...] = field(repr=False)
     ci: Estimate | None
-    """The mean final return of the completed seeds with its 95% bootstrap interval; None without two."""
+    """The mean final return of the completed seeds with its 95% bootstrap interval; None with fewer than
+    MIN_SEEDS."""
     planned: tuple[int, ...] | None = None
     base: ReportCell | None = field(default=None, repr=False)
     comparison: Comparison | None = None
@@ -115,7 +119,7 @@ def build_cells(runs: Sequence[Run], planned: Mapping[Path, tuple[int, ...]] | N
 
 
 def _mean_interval(values: np.ndarray, reps: int, seed: int) -> Estimate | None:
-    if len(values) < 2:
+    if len(values) < MIN_SEEDS:
         return None
     return stratified_bootstrap([[values]], lambda tasks: float(np.mean(tasks[0])), reps=reps, seed=seed)
 
@@ -124,7 +128,7 @@ def _with_base(cell: ReportCell, base: ReportCell | None, reps: int, seed: int) 
     if base is None or base is cell or cell.beta == 0:
         return cell
     mine, theirs = cell.finals, base.finals
-    if len(mine) < 2 or len(theirs) < 2:
+    if len(mine) < MIN_SEEDS or len(theirs) < MIN_SEEDS:
         return replace(cell, base=base)
     difference = stratified_bootstrap(
         [[mine], [theirs]], lambda a, b: float(np.mean(a[0]) - np.mean(b[0])), reps=reps, seed=seed)

@@ -16,7 +16,7 @@ from analysis.grids import env_label
 from analysis.paper import published_frame
 from analysis.provenance import PAPER_STEPS, budget_line, paper_share
 from analysis.report import Report, skipped_path
-from analysis.report_cells import ROMAN, ReportCell, significant
+from analysis.report_cells import MIN_SEEDS, ROMAN, ReportCell, significant
 from analysis.rescoring import POLICIES, UNSCORED
 from analysis.stats import summarize
 from analysis.tables import ALPHA
@@ -66,7 +66,7 @@ def _summary(report: Report) -> str:
                     "from it beyond the 95% CI" + (f" ({', '.join(f'{n} {w}' for w, n in sorted(ways.items()))})"
                                                    if beyond else ""))
         else:
-            text = f"- {env_label(env)}: no RDR cell and its base have two completed seeds each yet"
+            text = f"- {env_label(env)}: no RDR cell and its base have {MIN_SEEDS} completed seeds each yet"
         tables = sorted(set(frame[frame.env == env].table))
         text += (f"; the paper reports this task in Table {', '.join(ROMAN[t] for t in tables)}" if tables else
                  "; the paper's tables do not report this task")
@@ -140,7 +140,7 @@ def _versus(cell: ReportCell) -> str:
     if cell.base is None:
         return "no base"
     if cell.comparison is None:
-        return "fewer than 2 seeds a side"
+        return f"fewer than {MIN_SEEDS} seeds a side"
     diff, mark = cell.comparison.difference, ""
     if significant(cell.comparison):
         mark = " ↑" if diff.value > 0 else " ↓"
@@ -173,7 +173,8 @@ def _task_sections(report: Report) -> list[str]:
             ci = f"[{_num(cell.ci.low)}, {_num(cell.ci.high)}]" if cell.ci else "-"
             value = f"{_num(s.mean)} ± {_num(s.std)}" if s.n > 1 else _num(s.mean)
             lines.append(f"| {cell.name} | {value} | {ci} | {_seeds(cell)} | {_versus(cell)} | {_paper(cell)} |")
-        lines += ["", "Final return: mean ± std (ddof 1) over the completed seeds. 95% CI: percentile bootstrap of "
+        lines += ["", "Final return: mean ± std (ddof 1) over the completed seeds. 95% CI (from "
+                  f"{MIN_SEEDS} seeds): percentile bootstrap of "
                   f"the mean ({report.reps} resamples of the seeds, random state {report.seed}). Vs beta = 0: the "
                   "difference of means from the same algorithm's beta = 0 cell with its bootstrap interval, ↑ or ↓ "
                   f"where Welch's t-test gives p < {ALPHA:g} (the paper's marking). Paper: {_budget_note(cells)}.", "",
@@ -202,7 +203,7 @@ def _readings(cells: list[ReportCell]) -> list[str]:
         else:
             line += " The paper has no such pair of cells."
         lines.append(line)
-    return lines or ["- No RDR cell has a base with two or more completed seeds on both sides."]
+    return lines or [f"- No RDR cell and its base have {MIN_SEEDS} or more completed seeds each."]
 
 
 def _figures(report: Report) -> str:

@@ -110,9 +110,9 @@ def test_one_seed_sweep_without_a_plan(tmp_path):
     for algo, beta, final in [("cal", 0.0, -14.0), ("cal", 0.001, -9.0)]:
         _run(root, algo, beta, 0, final)
     page = _page(root, tmp_path / "page")
-    assert ("| CAL + RDR, beta=0.001 | -9.000 | - | 1/1 found (0) | fewer than 2 seeds a side | -9.123 ± 0.607 "
+    assert ("| CAL + RDR, beta=0.001 | -9.000 | - | 1/1 found (0) | fewer than 3 seeds a side | -9.123 ± 0.607 "
             "(Table II) |") in page
-    assert "No RDR cell has a base with two or more completed seeds on both sides." in page
+    assert "No RDR cell and its base have 3 or more completed seeds each." in page
     # the rerun command comes from the run's own overrides
     assert "| 2DNav-v2: CAL + RDR, beta=0.001 | `python launch.py algo=cal beta=0.001 experiment=test seed=0` |" in page
     assert "Nothing: every planned run completed" in page
