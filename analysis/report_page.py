@@ -62,9 +62,10 @@ def _summary(report: Report) -> str:
         beyond = [c for c in compared if c.comparison.beyond_ci]
         ways = Counter(c.comparison.direction for c in beyond)
         if compared:
-            text = (f"- {env_label(env)}: {len(beyond)} of {plural(len(compared), 'RDR cell')} with a base "
-                    f"{'differs' if len(compared) == 1 else 'differ'} from it beyond the 95% CI" + (f" ({', '.join(f'{n} {w}' for w, n in sorted(ways.items()))})"
-                                                   if beyond else ""))
+            verb = "differs" if len(compared) == 1 else "differ"
+            split = f" ({', '.join(f'{n} {w}' for w, n in sorted(ways.items()))})" if beyond else ""
+            text = (f"- {env_label(env)}: {len(beyond)} of {plural(len(compared), 'RDR cell')} with a base {verb} "
+                    f"from it beyond the 95% CI{split}")
         else:
             text = f"- {env_label(env)}: no RDR cell and its base have {MIN_SEEDS} completed seeds each yet"
         tables = sorted(set(frame[frame.env == env].table))
