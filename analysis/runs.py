@@ -8,7 +8,6 @@ directory names.
 from __future__ import annotations
 
 import io
-import json
 import math
 import time
 import warnings
@@ -23,7 +22,7 @@ import pandas as pd
 from analysis.cells import cell_of, check_uniform, flat_identity
 from analysis.grids import CellKey, describe_cell
 from rdr.digests import completed_run_problems
-from rdr.records import csv_text, record_problem, run_dirs_under, whole_rows
+from rdr.records import RESULT, csv_text, read_record, run_dirs_under, whole_rows
 
 STATUSES = ("completed", "running", "interrupted", "failed", "diverged", "pruned")  # pruned: stopped by rdr.tune
 """"interrupted" is a run whose result.json still says "running" but whose files have not changed for
@@ -135,11 +134,7 @@ def load_runs(roots: Sequence[str | Path], stale_after_s: float = 1800.0, now: f
 
 
 def _load_run(path: Path, stale_after_s: float, now: float, flagged: list[str]) -> Run:
-    with open(path / "result.json") as f:
-        result = json.load(f)
-    problem = record_problem(result)
-    if problem:
-        raise ValueError(f"result.json {problem}")
+    result = read_record(path / RESULT)
     status = str(result["status"])
     if status not in STATUSES:
         raise ValueError(f"unknown status {status!r}")

@@ -24,6 +24,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
+from contextlib import suppress
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -179,8 +180,11 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
                 return _train_in(directory, config, n_actors, placed, identity, stored, found,
                                  found.restored if found else build)
     except CompactHydraException:  # busy, another experiment's files, a checkpoint that fails verification
-        directory.discard_hydra_files()
+        with suppress(OSError):  # a read-only directory: the refusal is the message, not this clean-up
+            directory.discard_hydra_files()
         raise
+    except OSError as err:  # a file written before this attempt's record (the lock, the record itself)
+        raise StorageFailed(_storage_message(directory, err, None)) from None
 
 
 def skip_reason(stored: dict | None, retry: str | None) -> str | None:
@@ -341,10 +345,15 @@ def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: di
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
 
 
-def _storage_message(directory: RunDirectory, err: BaseException, recorded: bool) -> str:
-    where = (f"{directory.result_path} records the run as failed" if recorded else
-             f"{directory.result_path} could not be updated either, so it still says running (`python -m analysis "
-             "status` shows the run as interrupted once its files are stale)")
+def _storage_message(directory: RunDirectory, err: BaseException, recorded: bool | None) -> str:
+    """`recorded`: whether result.json now says failed; None: the write failed before this attempt touched it."""
+    if recorded is None:
+        where = f"{directory.result_path} was not changed by this launch"
+    elif recorded:
+        where = f"{directory.result_path} records the run as failed"
+    else:
+        where = (f"{directory.result_path} could not be updated either, so it still says running (`python -m "
+                 "analysis status` shows the run as interrupted once its files are stale)")
     return (f"{err}\n{where}; nothing of the failed write was left behind. Free space (or make {directory.path} "
             "writable) and rerun the same command: it resumes from the last good checkpoint.")
 

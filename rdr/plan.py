@@ -88,7 +88,7 @@ def is_busy(path: Path) -> bool:
     lock = path / ".lock"
     if not lock.exists():
         return False
-    with open(lock, "a") as handle:
+    with open(lock, "rb") as handle:  # read-only: a run directory on read-only storage can be asked too
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -25,7 +25,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from rdr.records import RESULT, atomic_write_bytes
+from rdr.records import RESULT, RunRecordUnreadable, atomic_write_bytes, read_record
 from rdr.wording import plural
 
 LEDGER = ".progress.jsonl"
@@ -66,7 +66,10 @@ def outcome(run_dir: Path, job: JobReturn, started: float) -> tuple[str, float |
     """The job's status and final return, from its result.json: completed, skipped (completed before this
     job), interrupted, failed, diverged, or refused (the job stopped before training: a conflicting or busy
     run directory)."""
-    result = json.loads((run_dir / RESULT).read_text()) if (run_dir / RESULT).is_file() else None
+    try:
+        result = read_record(run_dir / RESULT) if (run_dir / RESULT).is_file() else None
+    except RunRecordUnreadable:  # the run refused itself, naming the file
+        result = None
     this_attempt = result is not None and datetime.fromisoformat(result["started_at"]).timestamp() >= int(started)
     if result is None or (job.status == JobStatus.FAILED and not this_attempt):
         return "refused", None

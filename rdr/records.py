@@ -51,8 +51,9 @@ class RunDirectoryBusy(RuntimeError, CompactHydraException):
     """Another process is running this run right now."""
 
 
-class RunRecordUnreadable(RuntimeError, CompactHydraException):
-    """result.json exists but cannot be read as a run record."""
+class RunRecordUnreadable(ValueError, CompactHydraException):
+    """result.json exists but cannot be read as a run record (a ValueError, as every damaged file is: NotAsWritten,
+    safeload.Unreadable)."""
 
 
 def fsync_directory(path: Path) -> None:
@@ -121,6 +122,12 @@ def whole_rows(text: str) -> tuple[list[str] | None, list[list[str]], int]:
     return header, kept, len(lines) - 1 - len(kept) + (bool(text) and not text.endswith("\n"))
 
 
+def header_of(text: bytes) -> list[str] | None:
+    """A CSV log's header; a damaged byte reads as U+FFFD instead of stopping the reader (the log's digests, not
+    its decoding, say whether the file is as written)."""
+    return next(csv.reader(io.StringIO(text.decode(errors="replace"))), None)
+
+
 def csv_text(header: list[str], rows: list[list[str]]) -> bytes:
     """The bytes CsvLog writes for these rows (csv's default dialect: \\r\\n line ends, minimal quoting)."""
     out = io.StringIO()
@@ -139,8 +146,7 @@ class CsvLog:
         self.text = b""
         if path.exists() and path.stat().st_size > 0:
             self.text = path.read_bytes()
-            with open(path, newline="") as f:
-                self.columns = next(csv.reader(f), None)
+            self.columns = header_of(self.text)
 
     @property
     def name(self) -> str:
@@ -187,7 +193,7 @@ class CsvLog:
             return
         atomic_write_bytes(self.path, text)
         self.text = text
-        self.columns = next(csv.reader(io.StringIO(text.decode())), None)
+        self.columns = header_of(text)
 
     def repair(self) -> bool:
         """Put back what this run wrote if the file no longer holds it (lost, cut or edited under the run); whether
@@ -303,6 +309,20 @@ def _inconsistency(stored: dict) -> str | None:
     return None
 
 
+def read_record(path: Path) -> dict:
+    """A result.json as a run record; every reader of one reads it here, so a damaged one (not JSON, not UTF-8,
+    lacking a key some reader needs) is one refusal naming the file and the remedy, whoever reads it."""
+    try:
+        stored = json.loads(path.read_bytes())
+    except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8
+        raise RunRecordUnreadable(f"{path} cannot be read as a run record ({err}); nothing was changed.\n"
+                                  f"{_RECORD_REMEDY}") from None
+    problem = record_problem(stored)
+    if problem:
+        raise RunRecordUnreadable(f"{path} {problem}; nothing was changed.\n{_RECORD_REMEDY}")
+    return stored
+
+
 def run_dirs_under(roots: Iterable[str | os.PathLike]) -> list[Path]:
     """Every directory at or below `roots` that holds result.json, following symbolic links (a run directory, or a
     folder above it, linked to other storage is a run like any other) and each real directory once: where links
@@ -337,18 +357,7 @@ class RunDirectory:
         self.train_log = CsvLog(self.path / TRAIN)
 
     def read_result(self) -> dict | None:
-        if not self.result_path.exists():
-            return None
-        try:
-            stored = json.loads(self.result_path.read_bytes())
-        except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8
-            raise RunRecordUnreadable(
-                f"{self.result_path} cannot be read as a run record ({err}); nothing was changed.\n"
-                f"{_RECORD_REMEDY}") from None
-        problem = record_problem(stored)
-        if problem:
-            raise RunRecordUnreadable(f"{self.result_path} {problem}; nothing was changed.\n{_RECORD_REMEDY}")
-        return stored
+        return read_record(self.result_path) if self.result_path.exists() else None
 
     def check_identity(self, identity: dict) -> dict | None:
         """The stored result, after checking that it belongs to the same experiment as `identity`

@@ -22,7 +22,6 @@ holds (`held`) up to the checkpoint: the rows a killed attempt had committed but
 
 from __future__ import annotations
 
-import csv
 import fcntl
 import hashlib
 import logging
@@ -41,6 +40,7 @@ from omegaconf import OmegaConf
 from rdr import extras
 from rdr.config import Config, LoggerConfig, MlflowConfig, TensorBoardConfig, WandbConfig
 from rdr.identity import flatten
+from rdr.records import whole_rows
 
 log = logging.getLogger(__name__)
 
@@ -314,12 +314,11 @@ def csv_rows(run_dir: Path, after: int | dict[str, int], through: float) -> list
     for kind in ("train", "eval"):
         path = run_dir / f"{kind}.csv"
         first = after.get(kind, -1) if isinstance(after, dict) else after
-        if path.is_file():
-            with open(path, newline="") as f:
-                for line in csv.DictReader(f):
-                    row = {k: float(v) if v != "" else math.nan for k, v in line.items()}
-                    if first < row["step"] <= through:
-                        rows.append((kind, row))
+        header, kept, _ = whole_rows(path.read_bytes().decode(errors="replace")) if path.is_file() else (None, [], 0)
+        for line in kept:
+            row = {k: float(v) if v != "" else math.nan for k, v in zip(header, line)}
+            if first < row["step"] <= through:
+                rows.append((kind, row))
     return sorted(rows, key=lambda item: item[1]["step"])
 
 

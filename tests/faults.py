@@ -9,6 +9,7 @@ backup, moving result.json away) then leads to the exact result.
 
 from __future__ import annotations
 
+import builtins
 import contextlib
 import errno
 import hashlib
@@ -17,10 +18,13 @@ import json
 import os
 import random
 import shutil
+import signal
 import subprocess
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import torch
@@ -37,7 +41,9 @@ MICRO = ["device=cpu", "budget=smoke", "algo=td3", "beta=0", "budget.total_steps
          "progress=false", "threads=1", "keep_checkpoint=true"]
 TIMING = ("wall_time_s", "env_steps_per_s")
 WRITES = 13  # durable writes and row appends of one micro run (counted by patching both)
-KINDS = ("truncate", "bitflip", "delete", "foreign", "torn_row", "disk_full", "sigkill")
+SIGNALS = {"sigkill": signal.SIGKILL, "sigterm": signal.SIGTERM, "stale_lock": signal.SIGKILL}
+STORAGE = ("disk_full", "tracker_disk_full", "read_only")
+KINDS = ("truncate", "bitflip", "delete", "foreign", "torn_row", *STORAGE, *SIGNALS, "submitit")
 
 
 def micro(*overrides: str):
@@ -142,22 +148,96 @@ def damage(kind: str, path: Path, rng: random.Random, foreign: Path) -> str:
     raise ValueError(kind)
 
 
+class _Filling:
+    """A file opened for writing whose write() fails once `full()` says the disk is full (nothing of it written)."""
+
+    def __init__(self, file: Any, full: Any) -> None:
+        self._file, self._full = file, full
+
+    def write(self, data: Any) -> int:
+        if self._full():
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return self._file.write(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._file, name)
+
+    def __iter__(self) -> Any:
+        return iter(self._file)
+
+    def __enter__(self) -> _Filling:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._file.close()
+
+
 @contextlib.contextmanager
-def full_disk_from(write: int):
-    """os.fsync fails with ENOSPC from the `write`-th call on, as on a disk that filled up (and stays full)."""
-    calls, real = [0], os.fsync
+def full_disk_from(call: float):
+    """Every os.fsync and every write to a file opened for writing fails with ENOSPC from the `call`-th of them on,
+    as on a disk that filled up (and stays full); yields the count of those calls so far (a list of one)."""
+    calls, real_fsync, real_open = [0], os.fsync, builtins.open
+
+    def full() -> bool:
+        calls[0] += 1
+        return calls[0] >= call
 
     def fsync(fd: int) -> None:
-        calls[0] += 1
-        if calls[0] >= write:
+        if full():
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        real(fd)
+        real_fsync(fd)
 
-    os.fsync = fsync
+    def opening(file: Any, mode: str = "r", *args: Any, **kwargs: Any) -> Any:
+        opened = real_open(file, mode, *args, **kwargs)
+        return _Filling(opened, full) if set(mode) & set("wax+") else opened
+
+    with _patched([(os, "fsync", fsync), (builtins, "open", opening), (io, "open", opening)]):
+        yield calls
+
+
+@contextlib.contextmanager
+def _patched(replacements: list[tuple[Any, str, Any]]):
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in replacements]
+    for owner, name, value in replacements:
+        setattr(owner, name, value)
     try:
         yield
     finally:
-        os.fsync = real
+        for owner, name, value in saved:
+            setattr(owner, name, value)
+
+
+@contextlib.contextmanager
+def read_only(directory: Path):
+    """As if `directory` were on read-only storage: opening a file below it for writing, and creating, renaming or
+    removing anything below it, fail with EROFS (what a read-only mount gives; root is not stopped by modes)."""
+    top = directory.resolve()
+    real_open, real = builtins.open, {name: getattr(os, name) for name in ("replace", "rename", "unlink", "remove",
+                                                                           "mkdir", "rmdir")}
+
+    def below(path: Any) -> bool:
+        return isinstance(path, (str, os.PathLike)) and Path(os.path.abspath(path)).resolve().is_relative_to(top)
+
+    def refuse(path: Any) -> None:
+        if below(path):
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+
+    def opening(file: Any, mode: str = "r", *args: Any, **kwargs: Any) -> Any:
+        if set(mode) & set("wax+"):
+            refuse(file)
+        return real_open(file, mode, *args, **kwargs)
+
+    def guarded(name: str) -> Any:
+        def call(path: Any, *args: Any, **kwargs: Any) -> Any:
+            refuse(path)
+            for other in args[:1]:  # the target of a rename
+                refuse(other)
+            return real[name](path, *args, **kwargs)
+        return call
+
+    with _patched([(builtins, "open", opening), (io, "open", opening),
+                   *[(os, name, guarded(name)) for name in real]]):
+        yield
 
 
 KILLER = """
@@ -172,24 +252,25 @@ def due():
     calls[0] += 1
     return calls[0] == {at}
 def write_durably(path, data, shown=None):
-    if due():  # half the file written, then killed
-        with open(path, "wb") as f:
-            f.write(data[: len(data) // 2])
-        os.kill(os.getpid(), signal.SIGKILL)
+    if due():
+        if {signum} == signal.SIGKILL:  # half the file written, then killed
+            with open(path, "wb") as f:
+                f.write(data[: len(data) // 2])
+        os.kill(os.getpid(), {signum})  # SIGTERM: the run's handler notes it, and the write goes on
     real_write(path, data, shown)
 def append(self, row):
     if due():
-        os.kill(os.getpid(), signal.SIGKILL)
+        os.kill(os.getpid(), {signum})
     real_append(self, row)
 records.write_durably, records.CsvLog.write = write_durably, append
 lifecycle.run(compose_config(*{micro!r}), {path!r})
 """
 
 
-def sigkill_at(path: Path, write: int) -> int:
-    """Train the micro run into `path` in a subprocess that SIGKILLs itself at its `write`-th durable write or
-    row append (a durable write killed with half its bytes written); the subprocess's exit status."""
-    script = KILLER.format(tests=str(ROOT / "tests"), at=write, micro=MICRO, path=str(path))
+def signal_at(path: Path, write: int, signum: int = signal.SIGKILL) -> int:
+    """Train the micro run into `path` in a subprocess that sends itself `signum` at its `write`-th durable write or
+    row append (SIGKILL: a durable write killed with half its bytes written); the subprocess's exit status."""
+    script = KILLER.format(tests=str(ROOT / "tests"), at=write, micro=MICRO, path=str(path), signum=int(signum))
     done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     return done.returncode
@@ -307,39 +388,149 @@ def judge(kind: str, path: Path, backup: Path, whole: Path, first: Rerun, before
 
 def one_fault(kind: str, rng: random.Random, work: Path, runs: Runs) -> Outcome:
     """One fault of `kind`, at a random place, on a copy of the completed run or of the killed one, then judged."""
-    whole, killed = runs.whole, runs.killed
     path = work / "run"
-    if kind == "sigkill":
-        at = rng.randint(1, WRITES)
-        code = sigkill_at(path, at)
-        what = f"SIGKILL at write {at}" + ("" if code == -9 else f" (never reached: exit {code})")
-        if not path.exists():
-            return Outcome(kind, what, "exact", "killed before it wrote anything")
-        outcome = judge(kind, path, killed, whole, rerun(path), None)
-    elif kind == "disk_full":
-        shutil.copytree(killed, path)
-        at = rng.randint(1, 30)
-        with full_disk_from(at):
-            first = rerun(path)
-        left = leftovers(path)
-        what = f"disk full from fsync {at}"
-        if left:
-            return Outcome(kind, what, "failure", f"left behind: {left}")
-        if first.refused is not None and "Free space" not in first.refused:
-            return Outcome(kind, what, "failure", f"not the storage message: {first.refused}")
-        outcome = judge(kind, path, killed, whole, first, None) if first.refused is None else \
-            judge(kind, path, killed, whole, rerun(path), None)  # space is back: the rerun in place
-        if first.refused is not None and outcome.verdict == "exact":
-            outcome.verdict, outcome.detail = "refused", first.refused.splitlines()[0][:160]
-    else:
-        base = rng.choice([whole, killed])
-        shutil.copytree(base, path)
-        what = damage(kind, path, rng, runs.foreign if base is whole else runs.foreign_killed)
-        what += f" ({'completed' if base is whole else 'killed'} run)"
-        before = snapshot(path)
-        outcome = judge(kind, path, base, whole, rerun(path), before)
+    if kind in SIGNALS:
+        return signal_fault(kind, rng, path, runs)
+    if kind in STORAGE:
+        return storage_fault(kind, rng, path, runs)
+    if kind == "submitit":
+        return pickle_fault(rng, work, runs)
+    base = rng.choice([runs.whole, runs.killed])
+    shutil.copytree(base, path)
+    what = damage(kind, path, rng, runs.foreign if base is runs.whole else runs.foreign_killed)
+    what += f" ({'completed' if base is runs.whole else 'killed'} run)"
+    before = snapshot(path)
+    crashed = readers_crash(path, runs)
+    outcome = Outcome(kind, what, "failure", crashed) if crashed else \
+        judge(kind, path, base, runs.whole, rerun(path), before)
     outcome.what = what
     return outcome
+
+
+def signal_fault(kind: str, rng: random.Random, path: Path, runs: Runs) -> Outcome:
+    """SIGKILL or SIGTERM at a random write of a run in a subprocess; the rerun in place must be exact. After SIGTERM
+    the run must have recorded itself interrupted (or completed); after a SIGKILL its lock must not hold."""
+    at = rng.randint(1, WRITES)
+    signum = SIGNALS[kind]
+    code = signal_at(path, at, signum)
+    what = f"{signal.Signals(signum).name} at write {at}" + (f" (exit {code})" if code != -signum else "")
+    if not path.exists():
+        return Outcome(kind, what, "exact", "stopped before it wrote anything")
+    status = json.loads((path / "result.json").read_text())["status"] if (path / "result.json").is_file() else None
+    if code == 128 + signal.SIGTERM and status not in ("interrupted", "completed"):
+        return Outcome(kind, what, "failure", f"stopped by SIGTERM, but result.json says {status}")
+    if kind == "stale_lock":
+        from rdr import plan
+
+        if plan.is_busy(path):
+            return Outcome(kind, what, "failure", "the lock of the killed process still holds")
+    outcome = judge(kind, path, runs.killed, runs.whole, rerun(path), None)
+    outcome.what = what
+    return outcome
+
+
+def storage_fault(kind: str, rng: random.Random, path: Path, runs: Runs) -> Outcome:
+    """A full disk from a random write or fsync on (with TensorBoard writing too, for tracker_disk_full), or a
+    read-only run directory, during a rerun; then the rerun in place once the storage is back. The first rerun must
+    be exact, or refused with the storage message, leaving nothing of a failed write behind."""
+    base = rng.choice([runs.whole, runs.killed]) if kind == "read_only" else runs.killed
+    shutil.copytree(base, path)
+    overrides: tuple[str, ...] = ()
+    if kind == "read_only":
+        fault, what = read_only(path), f"read-only run directory ({'completed' if base is runs.whole else 'killed'})"
+    else:
+        at = rng.randint(1, 60 if kind == "tracker_disk_full" else 30)
+        fault, what = full_disk_from(at), f"disk full from write or fsync {at}"
+        if kind == "tracker_disk_full":
+            overrides, what = ("logger=tensorboard",), what + " with logger=tensorboard"
+    before = snapshot(path)
+    with fault:
+        first = rerun(path, *overrides)
+    left = leftovers(path)
+    if left:
+        return Outcome(kind, what, "failure", f"left behind: {left}")
+    if first.refused is not None:
+        if "Free space" not in first.refused or str(path) not in first.refused:
+            return Outcome(kind, what, "failure", f"not the storage message: {first.refused}")
+        if kind == "read_only" and snapshot(path) != before:
+            return Outcome(kind, what, "failure", "a read-only directory changed")
+    outcome = judge(kind, path, base, runs.whole, first, None) if first.refused is None else \
+        judge(kind, path, base, runs.whole, rerun(path), None)  # the storage is back: the rerun in place
+    if first.refused is not None and outcome.verdict == "exact":
+        outcome.verdict, outcome.detail = "refused", first.refused.splitlines()[0][:160]
+    outcome.what = what
+    return outcome
+
+
+def readers_crash(path: Path, runs: Runs) -> str | None:
+    """Whether a reader that changes nothing, the dry run's decision and `python -m analysis status` and `summary`,
+    fails on the damaged run other than with a refusal (what crashed; None: none did)."""
+    from hydra.errors import CompactHydraException
+
+    from analysis.cli import main as analysis_main
+    from rdr import plan
+    from rdr.records import RunDirectory
+
+    identity = json.loads((runs.whole / "result.json").read_text())["identity"]
+    try:
+        with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+            with contextlib.suppress(CompactHydraException):  # a refusal naming the file: the dry run's message
+                plan.job_state(RunDirectory(path), identity)
+            for command in ("status", "summary"):
+                if analysis_main([command, str(path)]) not in (0, 1):
+                    return f"analysis {command} ended other than 0 or 1"
+    except Exception as err:
+        return f"a reader crashed: {type(err).__name__}: {err}"
+    return None
+
+
+def pickle_fault(rng: random.Random, work: Path, runs: Runs) -> Outcome:
+    """The .submitit result pickle of a finished job (as hydra-submitit-launcher writes it), cut, bit-flipped,
+    replaced by another job's, or made writable by the group, then read as the SLURM launcher reads it: the same
+    JobReturn (status and overrides, what the sweep takes from it), or a refusal naming the file."""
+    import stat
+
+    from hydra.core.utils import JobReturn, JobStatus
+    from submitit.core.utils import cloudpickle_dump
+    from submitit.slurm.slurm import SlurmJob
+
+    from hydra_plugins.rdr_slurm.results import ResultRefused, job_result
+
+    folder = work / ".submitit" / "7"
+    folder.mkdir(parents=True)
+    jobs = {}
+    for seed in (0, 1):
+        ret = JobReturn(overrides=[*MICRO, f"seed={seed}"], cfg=micro(f"seed={seed}"), status=JobStatus.COMPLETED)
+        ret.return_value = json.loads((runs.whole / "result.json").read_text())["final_return"]
+        cloudpickle_dump(("success", ret), folder / f"7_{seed}_0_result.pkl")
+        jobs[seed] = SlurmJob(folder, f"7_{seed}")
+    target = jobs[0].paths.result_pickle
+    how = rng.choice(("truncate", "bitflip", "foreign", "writable"))
+    data = target.read_bytes()
+    if how == "truncate":
+        target.write_bytes(data[: rng.randrange(len(data))])
+    elif how == "bitflip":
+        at = rng.randrange(len(data))
+        target.write_bytes(data[:at] + bytes([data[at] ^ (1 << rng.randrange(8))]) + data[at + 1:])
+    elif how == "foreign":
+        shutil.copyfile(jobs[1].paths.result_pickle, target)
+    else:
+        place = rng.choice((target, folder, folder.parent))
+        place.chmod(place.stat().st_mode | stat.S_IWGRP)
+    what = f"{how} .submitit result pickle"
+    try:
+        with contextlib.redirect_stderr(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # submitit's "EOFError on file ..., trying again"
+            ret = job_result(jobs[0], [*MICRO, "seed=0"])
+    except ResultRefused as refusal:
+        if str(target) not in str(refusal):
+            return Outcome("submitit", what, "failure", f"a refusal that names no file: {refusal}")
+        return Outcome("submitit", what, "refused", str(refusal)[:160])
+    except Exception as err:
+        return Outcome("submitit", what, "failure", f"crashed: {type(err).__name__}: {err}")
+    if how == "writable" or ret.status != JobStatus.COMPLETED or ret.overrides != [*MICRO, "seed=0"]:
+        return Outcome("submitit", what, "failure", f"loaded: {ret.status} {ret.overrides}")
+    return Outcome("submitit", what, "exact")
 
 
 def soak(seed: int, count: int, work: Path, runs: Runs) -> list[Outcome]:

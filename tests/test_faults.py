@@ -8,6 +8,7 @@ draw N faults instead of one of each kind: `RDR_SOAK=200 pytest tests/test_fault
 import contextlib
 import io
 import json
+import math
 import os
 import pickle
 import random
@@ -24,6 +25,8 @@ from faults import (
     leftovers,
     micro,
     one_fault,
+    read_only,
+    readers_crash,
     reference_runs,
     rerun,
     snapshot,
@@ -35,6 +38,7 @@ from hydra.core.hydra_config import HydraConfig
 
 from analysis.cli import main as analysis_main
 from analysis.runs import load_runs
+from analysis.trajectories import load_run
 from rdr import checkpoint, plan
 from rdr.digests import NotAsWritten
 from rdr.records import RunDirectory, run_dirs_under
@@ -277,3 +281,54 @@ def test_jobs_that_differ_only_in_a_runtime_key_are_named_before_launch(tmp_path
     assert line.splitlines()[1:] == [f"    {' '.join(job)}" for job in jobs]
     assert plan.shared_directories([jobs[0], [*jobs[0], "seed=1"]], [configs[0], seed1]) == []
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_at_any_write_or_fsync_of_a_run_is_one_message(runs, tmp_path):
+    """Every write path: ENOSPC from each write and fsync of a resume in turn (the run's record, the lock, the logs,
+    the checkpoint, agent.pt, the trajectories): the storage message naming the run, nothing of the failed write
+    left, and the rerun in place exact; or, where the failed write is one the run does without, exact at once."""
+    with full_disk_from(math.inf) as calls:
+        assert rerun(copy_of(runs.killed, tmp_path / "count")).refused is None
+    assert calls[0] > 10
+    for at in range(1, calls[0] + 1):
+        run = copy_of(runs.killed, tmp_path / str(at))
+        with full_disk_from(at):
+            first = rerun(run)
+        assert first.crashed is None, (at, first.crashed)
+        assert leftovers(run) == [], at
+        if first.refused is not None:
+            assert "No space left on device" in first.refused and "Free space" in first.refused, (at, first.refused)
+            assert str(run) in first.refused and len(first.refused.splitlines()) <= 3
+            assert rerun(run).refused is None
+        assert exact(run, runs.whole) is None, at
+
+
+@pytest.mark.parametrize("name", ["result.json", "eval.csv", "train.csv"])
+@pytest.mark.parametrize("which", ["whole", "killed"])
+def test_a_byte_that_is_not_utf8_is_a_refusal_naming_the_file_for_every_reader(runs, tmp_path, name, which):
+    """A flipped bit that leaves a text file undecodable: the rerun, the dry run, the analysis and the loaders of
+    agent.pt and the trajectories refuse it naming the file (or repair it from the checkpoint); none raises
+    UnicodeDecodeError."""
+    run = copy_of(getattr(runs, which), tmp_path)
+    target = run / name
+    data = bytearray(target.read_bytes())
+    data[len(data) // 2] = 0xFF
+    target.write_bytes(bytes(data))
+    assert readers_crash(run, runs) is None
+    result = rerun(run)
+    assert result.crashed is None
+    assert str(target) in (result.refused or result.stderr) or exact(run, runs.whole) is None
+    if name == "result.json":
+        for load in (load_agent, load_run):
+            with pytest.raises(ValueError, match=f"{target} cannot be read as a run record"):
+                load(run)
+
+
+def test_a_read_only_run_directory_is_the_storage_message_and_changes_nothing(runs, tmp_path):
+    run = copy_of(runs.killed, tmp_path)
+    before = snapshot(run)
+    with read_only(run):
+        result = rerun(run)
+    assert f"Read-only file system: '{run / '.lock'}'" in result.refused and "make" in result.refused
+    assert f"{run / 'result.json'} was not changed by this launch" in result.refused and snapshot(run) == before
+    assert rerun(run).refused is None and exact(run, runs.whole) is None

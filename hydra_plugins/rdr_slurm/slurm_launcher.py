@@ -41,6 +41,7 @@ from hydra_plugins.hydra_submitit_launcher.config import BaseQueueConf, SlurmQue
 from hydra_plugins.hydra_submitit_launcher.submitit_launcher import SlurmLauncher
 from omegaconf import OmegaConf
 
+from hydra_plugins.rdr_slurm.results import ResultRefused, job_result
 from rdr.wording import plural
 
 # States of a job that will not run again by itself (squeue's %T); anything else may still run or requeue.
@@ -183,9 +184,11 @@ class Watch:
 
         job = self.jobs[i]
         try:
-            ret = job.results()[0]  # the run's own JobReturn: its process counted it in the ledger
+            ret = job_result(job, self.job_overrides[i])  # the run's JobReturn: its process counted it in the ledger
         except UncompletedJobError as err:  # raised outside the run (a signal before it started)
             ret, error = None, err
+        except ResultRefused as err:  # writable by others, or damaged: the ledger has the job from its process
+            return self.give_up(i, str(err), counted=True)
         else:
             error = ret._return_value if ret.status == JobStatus.FAILED else None
         if not isinstance(error, UncompletedJobError):
