@@ -25,6 +25,7 @@ import hydra  # noqa: E402
 import rdr.hydra_config  # noqa: E402
 import rdr.lifecycle  # noqa: E402
 from rdr import hydra_compat  # noqa: E402
+from rdr.records import withhold_write_from_others  # noqa: E402
 
 PACKAGED_CONFIGS = "pkg://rdr_conf"  # conf/, installed as a package (pyproject.toml: package-dir)
 
@@ -48,6 +49,7 @@ def train(config_path: str = PACKAGED_CONFIGS) -> None:
     if dry_run_without_multirun(sys.argv[1:]):
         sys.exit("hydra.sweeper.dry_run=true plans a sweep: add -m (e.g. rdr-train -m ... hydra.sweeper.dry_run=true)")
     hydra_compat.allow_lazy_help()
+    withhold_write_from_others()  # before Hydra, submitit or a worker creates anything
     try:
         hydra.main(version_base="1.3", config_path=config_path, config_name="config")(task)()
     except KeyboardInterrupt as err:  # a run that handled it said where it stopped and how to resume

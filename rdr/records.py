@@ -56,6 +56,14 @@ class RunRecordUnreadable(ValueError, CompactHydraException):
     safeload.Unreadable)."""
 
 
+def withhold_write_from_others() -> None:
+    """From now on, what this process and its children create (sweep folders, .submitit folders and their pickles,
+    run directories and their files) is writable by its owner only, whatever the umask (002 on clusters whose users
+    share a group): a launcher unpickles what a sweep folder holds (hydra_plugins/rdr_slurm/results.py), and a run's
+    files are its record. Read permission stays as the umask gives it."""
+    os.umask(os.umask(0) | 0o022)
+
+
 def fsync_directory(path: Path) -> None:
     """Make the names in `path` (a rename into it, a new file) durable; a no-op where the filesystem has none."""
     fd = os.open(path, os.O_RDONLY)

@@ -13,6 +13,8 @@ import os
 import pickle
 import random
 import shutil
+import stat
+import warnings
 from pathlib import Path
 
 import pytest
@@ -332,3 +334,38 @@ def test_a_read_only_run_directory_is_the_storage_message_and_changes_nothing(ru
     assert f"Read-only file system: '{run / '.lock'}'" in result.refused and "make" in result.refused
     assert f"{run / 'result.json'} was not changed by this launch" in result.refused and snapshot(run) == before
     assert rerun(run).refused is None and exact(run, runs.whole) is None
+
+
+def test_a_result_pickle_others_can_write_is_never_loaded_and_a_damaged_one_is_refused(tmp_path):
+    """The SLURM launcher unpickles a job's result only from a file and folders no one else can write, and refuses a
+    cut or replaced one, each naming the file (hydra_plugins/rdr_slurm/results.py)."""
+    from hydra.core.utils import JobReturn, JobStatus
+    from submitit.core.utils import cloudpickle_dump
+    from submitit.slurm.slurm import SlurmJob
+
+    from hydra_plugins.rdr_slurm.results import ResultRefused, job_result
+
+    folder = tmp_path / "sweep" / ".submitit" / "7"
+    folder.mkdir(parents=True, mode=0o755)
+    job = SlurmJob(folder, "7_0")
+    pickle_path = job.paths.result_pickle
+    cloudpickle_dump(("success", JobReturn(overrides=["seed=0"], status=JobStatus.COMPLETED)), pickle_path)
+    pickle_path.chmod(0o644)
+    assert job_result(job, ["seed=0"]).status == JobStatus.COMPLETED
+    for place in (pickle_path, folder, folder.parent, tmp_path / "sweep"):
+        place.chmod(place.stat().st_mode | stat.S_IWGRP)
+        with pytest.raises(ResultRefused, match=f"{pickle_path} was not loaded: {place} can be written by its group"):
+            job_result(job, ["seed=0"])
+        place.chmod(place.stat().st_mode & ~stat.S_IWGRP)
+    if os.getuid() == 0:  # only root can give a file away
+        os.chown(folder, 4321, -1)
+        with pytest.raises(ResultRefused, match=f"{folder} belongs to user id 4321"):
+            job_result(job, ["seed=0"])
+        os.chown(folder, 0, -1)
+    with pytest.raises(ResultRefused, match=f"{pickle_path} holds the result of another job"):
+        job_result(job, ["seed=1"])
+    pickle_path.write_bytes(pickle_path.read_bytes()[:40])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # submitit's "EOFError on file ..., trying again"
+        with pytest.raises(ResultRefused, match=f"{pickle_path} cannot be read as the job's result"):
+            job_result(job, ["seed=0"])

@@ -2,6 +2,7 @@
 
 import json
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -32,10 +33,11 @@ SMALL = ["algo.hidden=[16]", "algo.batch_size=16", "trajectory_starts=0"]
 SMALL_SEGMENT = "algo.batch_size=16,algo.hidden=[16]"
 
 
-def launch(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+def launch(*args: str, cwd: Path, umask: int | None = None) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.run([sys.executable, str(ROOT / "launch.py"), *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=600,
+                          preexec_fn=None if umask is None else lambda: os.umask(umask))
 
 
 @pytest.mark.parametrize("algo", group("algo"))
@@ -209,9 +211,14 @@ def test_a_diverging_job_does_not_touch_the_others_and_status_reports_it(tmp_pat
 
 
 def test_submitit_local_runs_the_slurm_code_path(tmp_path):
+    """... under a umask of 000, creating nothing that group or others can write (sweep folder, .submitit folders
+    and pickles, run directories and their files), and the result pickles it loaded were its own."""
     done = launch("-m", "launcher=submitit_local", "seed=0,1", "budget=smoke", *SMALL, f"run_root={tmp_path}",
-                  "progress=false", cwd=tmp_path)
+                  "progress=false", cwd=tmp_path, umask=0)
     assert done.returncode == 0, done.stderr[-2000:]
+    created = [tmp_path / "default", *(tmp_path / "default").rglob("*")]
+    assert len(created) > 40 and any(p.suffix == ".pkl" for p in created)
+    assert [p for p in created if p.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH)] == []
     records = [json.loads(p.read_text()) for p in (tmp_path / "default").rglob("result.json")]
     assert sorted(r["seed"] for r in records) == [0, 1] and {r["status"] for r in records} == {"completed"}
     assert {r["torch_threads"] for r in records} == {1}

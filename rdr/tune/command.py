@@ -17,6 +17,7 @@ from optuna.trial import TrialState
 from sqlalchemy.exc import SQLAlchemyError
 
 import rdr.hydra_config
+from rdr.records import withhold_write_from_others
 from rdr.tune import study as studies
 from rdr.tune.score import REFERENCES
 from rdr.tune.space import SpecError, parse_space, split_top_level
@@ -109,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     engine = studies.Engine(args.sampler, args.seed, args.startup_trials, args.pruner, args.prune_after,
                             args.warmup_steps, args.heartbeat)
+    withhold_write_from_others()
     try:
         plan.root.mkdir(parents=True, exist_ok=True)
         study = engine.open(plan)
