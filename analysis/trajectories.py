@@ -28,7 +28,7 @@ from analysis.grids import env_label, method_label
 from analysis.layout import new_figure
 from analysis.runs import find_run_dirs
 from rdr.digests import FILES_KEY, NotAsWritten, completed_run_problems, read_npz
-from rdr.records import RESULT, read_record
+from rdr.records import RESULT, read_json
 
 FORMAT_VERSION = 1  # of rdr/trajectories.py's files
 TRAJECTORY_DIR = "trajectories"
@@ -79,7 +79,7 @@ def load_run(run_dir: Path, step: int | None = None) -> RunTrajectories:
         step = steps[-1]
     elif step not in steps:
         raise FileNotFoundError(f"{run_dir} has no trajectories at step {step}; recorded: {steps}")
-    result = read_record(run_dir / RESULT)
+    result = read_json(run_dir / RESULT)
     if result.get("status") == "completed":  # a vouched file deleted would silently make an earlier step the latest
         vouched = [name for name in result.get(FILES_KEY) or {} if name.startswith(f"{TRAJECTORY_DIR}/")]
         damaged = completed_run_problems(run_dir, result, only=vouched) if vouched else []

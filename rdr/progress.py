@@ -25,7 +25,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from rdr.records import RESULT, RunRecordUnreadable, atomic_write_bytes, read_record
+from rdr.records import RESULT, RunRecordUnreadable, atomic_write_bytes, read_json
 from rdr.wording import plural
 
 LEDGER = ".progress.jsonl"
@@ -67,7 +67,7 @@ def outcome(run_dir: Path, job: JobReturn, started: float) -> tuple[str, float |
     job), interrupted, failed, diverged, or refused (the job stopped before training: a conflicting or busy
     run directory)."""
     try:
-        result = read_record(run_dir / RESULT) if (run_dir / RESULT).is_file() else None
+        result = read_json(run_dir / RESULT) if (run_dir / RESULT).is_file() else None
     except RunRecordUnreadable:  # the run refused itself, naming the file
         result = None
     this_attempt = result is not None and datetime.fromisoformat(result["started_at"]).timestamp() >= int(started)

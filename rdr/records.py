@@ -317,14 +317,19 @@ def _inconsistency(stored: dict) -> str | None:
     return None
 
 
-def read_record(path: Path) -> dict:
-    """A result.json as a run record; every reader of one reads it here, so a damaged one (not JSON, not UTF-8,
-    lacking a key some reader needs) is one refusal naming the file and the remedy, whoever reads it."""
+def read_json(path: Path) -> Any:
+    """A result.json parsed, for a reader that needs a key or two of it; every reader reads it here or through
+    read_record, so a damaged one (not JSON, not UTF-8) is one refusal naming the file and the remedy."""
     try:
-        stored = json.loads(path.read_bytes())
+        return json.loads(path.read_bytes())
     except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8
         raise RunRecordUnreadable(f"{path} cannot be read as a run record ({err}); nothing was changed.\n"
                                   f"{_RECORD_REMEDY}") from None
+
+
+def read_record(path: Path) -> dict:
+    """A result.json as a run record, refused naming the file where it lacks a key some reader needs."""
+    stored = read_json(path)
     problem = record_problem(stored)
     if problem:
         raise RunRecordUnreadable(f"{path} {problem}; nothing was changed.\n{_RECORD_REMEDY}")

@@ -20,7 +20,7 @@ from rdr import checkpoint, digests
 from rdr.algos import Agent, agent_class
 from rdr.build import env_spec, make_agent, make_run_env
 from rdr.config import Config, actor_count
-from rdr.records import AGENT, CHECKPOINT, RESULT, read_record
+from rdr.records import AGENT, CHECKPOINT, RESULT, read_json
 from rdr.safeload import load_tensors
 
 
@@ -29,7 +29,7 @@ def load_config(run_dir: str | Path) -> Config:
     path = Path(run_dir) / RESULT
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: {run_dir} is not a run directory")
-    stored = read_record(path)["config"]
+    stored = read_json(path)["config"]
     try:
         algo = OmegaConf.merge(OmegaConf.structured(agent_class(stored["algo"]["name"]).config_class),
                                stored["algo"])
@@ -43,7 +43,7 @@ def load_config(run_dir: str | Path) -> Config:
 def agent_file(run_dir: str | Path) -> Path:
     """agent.pt if the run completed (never an older checkpoint in its place), else its checkpoint.pt."""
     run_dir = Path(run_dir)
-    if read_record(run_dir / RESULT)["status"] == "completed":
+    if read_json(run_dir / RESULT).get("status") == "completed":
         return run_dir / AGENT  # checked against the record before it is loaded
     for name in (AGENT, CHECKPOINT):
         if (run_dir / name).is_file():
