@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import fcntl
 import json
+import os
 import time
 from collections import Counter
 from datetime import datetime
@@ -25,35 +26,47 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from rdr.records import RESULT, RunRecordUnreadable, atomic_write_bytes, read_json
+from rdr.records import RESULT, RunDirectoryBusy, RunRecordUnreadable, atomic_write_bytes, read_json
 from rdr.wording import plural
 
-LEDGER = ".progress.jsonl"
+LEDGER = ".progress.jsonl"  # of a job launched without a sweeper's ledger
+LEDGER_ENV = "RDR_PROGRESS_LEDGER"
+"""Set by the sweeper to its launch's own ledger, for the jobs it launches: workers inherit it, and SLURM jobs through
+sbatch, so two launches of one sweep at once each count their own jobs."""
 
 
 def start(sweep_dir: Path, total: int) -> None:
-    """A fresh ledger for a sweep of `total` jobs (the sweeper calls it before the first job starts)."""
+    """A fresh ledger for this launch of a sweep of `total` jobs (the sweeper calls it before the first job starts),
+    a file of its own, named by the launching process and time."""
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(sweep_dir / LEDGER, (json.dumps({"total": total}) + "\n").encode())
+    path = sweep_dir / f".progress.{time.time_ns()}.{os.getpid()}.jsonl"
+    atomic_write_bytes(path, (json.dumps({"total": total}) + "\n").encode())
+    os.environ[LEDGER_ENV] = str(path)
+
+
+def ledger(sweep_dir: Path) -> Path:
+    """This launch's ledger of the sweep in `sweep_dir`."""
+    given = os.environ.get(LEDGER_ENV)
+    return Path(given) if given and Path(given).parent == sweep_dir else sweep_dir / LEDGER
 
 
 def record(sweep_dir: Path, entry: dict[str, Any]) -> tuple[int, int | None]:
     """Append a finished job to the ledger; (jobs finished so far, jobs in the sweep or None if unknown)."""
-    with open(sweep_dir / LEDGER, "a+") as ledger:
-        fcntl.flock(ledger, fcntl.LOCK_EX)
+    with open(ledger(sweep_dir), "a+") as ledger_file:
+        fcntl.flock(ledger_file, fcntl.LOCK_EX)
         try:
-            ledger.write(json.dumps(entry) + "\n")
-            ledger.flush()
-            ledger.seek(0)
-            text = ledger.read()
+            ledger_file.write(json.dumps(entry) + "\n")
+            ledger_file.flush()
+            ledger_file.seek(0)
+            text = ledger_file.read()
         finally:
-            fcntl.flock(ledger, fcntl.LOCK_UN)
+            fcntl.flock(ledger_file, fcntl.LOCK_UN)
     return _counted(text)
 
 
 def count(sweep_dir: Path) -> tuple[int, int | None]:
     """(jobs finished so far, jobs in the sweep or None if unknown), without recording anything."""
-    return _counted((sweep_dir / LEDGER).read_text())
+    return _counted(ledger(sweep_dir).read_text())
 
 
 def _counted(text: str) -> tuple[int, int | None]:
@@ -71,8 +84,9 @@ def outcome(run_dir: Path, job: JobReturn, started: float) -> tuple[str, float |
     except RunRecordUnreadable:  # the run refused itself, naming the file
         result = None
     this_attempt = result is not None and datetime.fromisoformat(result["started_at"]).timestamp() >= int(started)
-    if result is None or (job.status == JobStatus.FAILED and not this_attempt):
-        return "refused", None
+    busy = job.status == JobStatus.FAILED and isinstance(job._return_value, RunDirectoryBusy)
+    if result is None or busy or (job.status == JobStatus.FAILED and not this_attempt):
+        return "refused", None  # busy: the record is that of the process that holds the run
     status = result["status"] if this_attempt else "skipped"
     return status, result.get("final_return")
 
@@ -92,7 +106,7 @@ def record_skipped(sweep_dir: Path, plans: list) -> None:
 
 def closing_count(sweep_dir: Path) -> str | None:
     """`sweep finished: N jobs, ...` with a count per status, from the ledger (None without one)."""
-    path = sweep_dir / LEDGER
+    path = ledger(sweep_dir)
     if not path.is_file():
         return None
     jobs = [json.loads(line) for line in path.read_text().splitlines()[1:] if line.strip()]

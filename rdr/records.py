@@ -27,7 +27,7 @@ import platform
 import socket
 import subprocess
 from collections.abc import Iterable
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -347,7 +347,11 @@ def run_dirs_under(roots: Iterable[str | os.PathLike]) -> list[Path]:
             continue
         seen: set[tuple[int, int]] = set()
         for folder, subfolders, files in os.walk(root, followlinks=True):
-            info = os.stat(folder)
+            try:
+                info = os.stat(folder)
+            except FileNotFoundError:  # removed since it was listed (a launch's .hydra_pending/ moved into place)
+                subfolders.clear()
+                continue
             if (info.st_dev, info.st_ino) in seen:  # a link back up the tree: do not walk it again
                 subfolders.clear()
                 continue
@@ -356,6 +360,18 @@ def run_dirs_under(roots: Iterable[str | os.PathLike]) -> list[Path]:
             if RESULT in files:
                 found.setdefault((info.st_dev, info.st_ino), Path(folder))
     return sorted(found.values())
+
+
+def _remove_pending(pending: Path) -> None:
+    """Remove the emptied .hydra_pending/, unless a launch of the same run (a second sweep started at once) is writing
+    its own files there right now: that launch adopts or discards them itself."""
+    try:
+        pending.rmdir()
+    except FileNotFoundError:
+        pass
+    except OSError as err:
+        if err.errno != errno.ENOTEMPTY:
+            raise
 
 
 class RunDirectory:
@@ -388,15 +404,16 @@ class RunDirectory:
         final = self.path / HYDRA_DIR
         final.mkdir(exist_ok=True)
         for item in pending.iterdir():
-            os.replace(item, final / item.name)
-        pending.rmdir()
+            with suppress(FileNotFoundError):  # taken by a launch of the same run at the same moment
+                os.replace(item, final / item.name)
+        _remove_pending(pending)
 
     def discard_hydra_files(self) -> None:
         pending = self.path / HYDRA_PENDING
         if pending.is_dir():
             for item in pending.iterdir():
-                item.unlink()
-            pending.rmdir()
+                item.unlink(missing_ok=True)
+            _remove_pending(pending)
 
     def remove_if_refused(self) -> None:
         """After a launch refused before it claimed the directory: drop this launch's pending .hydra files, and

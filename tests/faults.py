@@ -327,8 +327,9 @@ def remedy(path: Path, message: str, backup: Path) -> tuple[str, ...]:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(source, target)
         return ()
-    if "move it away" in message and str(path / "result.json") in message:
-        (path / "result.json").rename(path.parent / f"{path.name}.result.json.moved")
+    named_here = [p for p in run_files(path) if str(p) in message]
+    if "move it away" in message.lower() and named_here:  # result.json, or a checkpoint of another run
+        named_here[0].rename(path.parent / f"{path.name}.{named_here[0].name}.moved")
         return ()
     if "retry=restart" in message:
         return ("retry=restart",)
@@ -377,7 +378,10 @@ def judge(kind: str, path: Path, backup: Path, whole: Path, first: Rerun, before
         return Outcome(kind, "", "failure", f"a refusal that names no file of the run: {message}")
     elif before is not None and snapshot(path) != before:
         return Outcome(kind, "", "failure", f"a refusal that changed the directory: {message}")
-    extra = remedy(path, message, backup)
+    try:
+        extra = remedy(path, message, backup)
+    except AssertionError as err:
+        return Outcome(kind, "", "failure", str(err))
     second = rerun(path, *extra)
     why_not = exact(path, whole) if second.refused is None and second.crashed is None else \
         f"the remedy was refused again: {second.refused or second.crashed}"
