@@ -358,6 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scores.ScoreError,
         curves.NoCurvesError,
         export.ExportError,
+        OSError,  # an output that cannot be written (a full disk): the error names the file
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import CONF, compose_config
+from helpers import CONF, SMOKE, compose_config
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
@@ -258,3 +258,14 @@ def test_runs_default_to_two_threads_and_parallel_launchers_to_one(monkeypatch):
     assert compose_config("launcher=local").threads == 1
     monkeypatch.setattr(rdr.config, "cpu_count", lambda: 1)
     assert compose_config().threads == 1
+
+
+def test_a_sweep_folder_that_cannot_be_written_is_the_storage_message_before_any_job(tmp_path):
+    """The sweeper's first write (its ledger) fails like a full disk would: one message naming the folder, no
+    traceback, nothing launched."""
+    (tmp_path / "a_file").write_text("")
+    done = launch("-m", "seed=0", "algo=td3", "beta=0", *SMOKE, f"run_root={tmp_path / 'a_file' / 'runs'}",
+                  "progress=false", cwd=tmp_path)
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    assert f"Not a directory: '{tmp_path / 'a_file' / 'runs' / 'default'}'" in done.stderr
+    assert "nothing was launched and no run was changed. Free space" in done.stderr

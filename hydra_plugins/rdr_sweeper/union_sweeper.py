@@ -76,6 +76,7 @@ class UnionSweeper(BasicSweeper):
 
     def sweep(self, arguments: list[str]):
         from rdr import plan, progress
+        from rdr.lifecycle import StorageFailed
         from rdr.validation import check_resolves
 
         self._jobs = self.expand(arguments)
@@ -86,10 +87,14 @@ class UnionSweeper(BasicSweeper):
             print(plan.format_plan(plans, *plan.launcher_parallelism(self.config.hydra, len(plans))))
             return []
         sweep_dir = Path(self.config.hydra.sweep.dir)
-        progress.start(sweep_dir, len(self._jobs))  # the count of its progress lines
         done = [p for p in plans if p.state in plan.SKIPPED]
-        if done:
-            progress.record_skipped(sweep_dir, done)
+        try:
+            progress.start(sweep_dir, len(self._jobs))  # the count of its progress lines
+            if done:
+                progress.record_skipped(sweep_dir, done)
+        except OSError as err:  # a full disk, a read-only sweep folder: before any job, and without a traceback
+            raise StorageFailed(f"{err}\nnothing was launched and no run was changed. Free space (or make {sweep_dir} "
+                                "writable) and rerun the same command.") from None
         self._jobs = [job for job, p in zip(self._jobs, plans) if p.state not in plan.SKIPPED]
         try:
             return super().sweep(arguments)  # BasicSweeper creates the sweep directory here
