@@ -19,10 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from rdr.records import AGENT, EVAL, RESULT, TRAIN, whole_rows
+from rdr.records import AGENT, EVAL, FILES_DIGEST_KEY, FILES_KEY, RESULT, TRAIN, files_digest, whole_rows
 
 TRAJECTORIES = "trajectories"
-FILES_KEY = "files"  # in result.json of a completed run
 RESTORE_REMEDY = ("Restore {file} from a backup, or move {run} away and rerun the run's command to train it again "
                   "(on the CPU it gives the same result).")
 
@@ -46,10 +45,12 @@ def file_digest(path: Path) -> dict[str, Any]:
     return {"bytes": path.stat().st_size, "sha256": file_sha256(path)}
 
 
-def vouched_files(run_dir: Path) -> dict[str, dict[str, Any]]:
-    """The digests a completed run's record holds, by path relative to the run directory."""
+def vouched_files(run_dir: Path) -> dict[str, Any]:
+    """What a completed run's record holds of its files: their digests by path relative to the run directory
+    (FILES_KEY), and the digest of those (FILES_DIGEST_KEY)."""
     paths = [run_dir / EVAL, run_dir / TRAIN, run_dir / AGENT, *sorted((run_dir / TRAJECTORIES).glob("*.npz"))]
-    return {path.relative_to(run_dir).as_posix(): file_digest(path) for path in paths if path.is_file()}
+    files = {path.relative_to(run_dir).as_posix(): file_digest(path) for path in paths if path.is_file()}
+    return {FILES_KEY: files, FILES_DIGEST_KEY: files_digest(files)}
 
 
 def _describe(digest: dict[str, Any]) -> str:

@@ -316,7 +316,8 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             steps = trainer.progress.step if isinstance(trainer, Trainer) else 0
             record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
                           steps=steps, finished_at=_now(), final_return=None)  # a completion that failed included
-            record.pop(digests.FILES_KEY, None)
+            for key in (digests.FILES_KEY, digests.FILES_DIGEST_KEY):
+                record.pop(key, None)
             recorded = _write_final_record(directory, record, trainer)
             if isinstance(err, (OSError, CheckpointError)):
                 raise StorageFailed(_storage_message(directory, err, recorded)) from err
@@ -339,7 +340,7 @@ def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: di
     record.update(status="completed", final_return=trainer.final_return(), steps=trainer.progress.step,
                   finished_at=_now())
     attempts.close(record, trainer.wall_time)
-    record[digests.FILES_KEY] = digests.vouched_files(directory.path)
+    record.update(digests.vouched_files(directory.path))
     directory.write_result(record)
     if not cfg.keep_checkpoint:
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs

@@ -299,9 +299,21 @@ SUMMARY_KEYS = {"algo": ("algo", "name"), "env": ("env", "name"), "beta": ("beta
 """The top-level keys of result.json that repeat a value of its identity (the analysis groups runs by them)."""
 
 
+FILES_KEY = "files"  # in result.json of a completed run: the digests of the files it vouches for (rdr/digests.py)
+FILES_DIGEST_KEY = "files_sha256"  # the SHA-256 of those digests, so a change to them is the record's own damage
+
+
+def files_digest(files: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()
+
+
 def _inconsistency(stored: dict) -> str | None:
-    """Where a record disagrees with itself (a value edited or damaged after it was written): a top-level key
-    against the identity, or the stored config against the identity it was made from."""
+    """Where a record disagrees with itself (a value edited or damaged after it was written): the digests of its
+    files against their own digest, a top-level key against the identity, or the stored config against the
+    identity it was made from."""
+    files, digest = stored.get(FILES_KEY), stored.get(FILES_DIGEST_KEY)
+    if digest is not None and (not isinstance(files, dict) or files_digest(files) != digest):
+        return "holds digests of its files that were changed after the run wrote them"
     identity = stored["identity"]
     for key, where in SUMMARY_KEYS.items():
         node: Any = identity

@@ -57,6 +57,7 @@ def killed_copy(whole: Path, path: Path) -> Path:
     record = json.loads((path / "result.json").read_text())
     record.update(status="running", final_return=None, finished_at=None)
     record.pop("files", None)
+    record.pop("files_sha256", None)
     (path / "result.json").write_text(json.dumps(record, indent=2))
     return path
 

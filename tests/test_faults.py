@@ -369,3 +369,20 @@ def test_a_result_pickle_others_can_write_is_never_loaded_and_a_damaged_one_is_r
         warnings.simplefilter("ignore")  # submitit's "EOFError on file ..., trying again"
         with pytest.raises(ResultRefused, match=f"{pickle_path} cannot be read as the job's result"):
             job_result(job, ["seed=0"])
+
+
+def test_a_changed_digest_in_a_completed_record_blames_the_record_not_the_file(runs, tmp_path):
+    """A bit flip in result.json's digest of train.csv once made the rerun warn that train.csv was changed, and
+    restoring train.csv could not help; the record's digest of its digests names result.json instead."""
+    run = copy_of(runs.whole, tmp_path)
+    record = json.loads((run / "result.json").read_text())
+    digest = record["files"]["train.csv"]["sha256"]
+    record["files"]["train.csv"]["sha256"] = ("1" if digest[0] == "0" else "0") + digest[1:]
+    (run / "result.json").write_text(json.dumps(record, indent=2))
+    before = snapshot(run)
+    result = rerun(run)
+    assert f"{run / 'result.json'} holds digests of its files that were changed after the run wrote them" in \
+        result.refused and "Restore it from a backup, or move it away" in result.refused
+    assert snapshot(run) == before and "train.csv" not in result.refused
+    (skipped,) = load_runs([run]).skipped
+    assert "holds digests of its files that were changed" in skipped

@@ -322,3 +322,52 @@ def test_cancelled_killed_and_out_of_requeue_jobs_end_their_sweeps_with_a_messag
     for sweep, seed, how in (("faults", 1, "interrupted"), ("faults", 2, "lost"), ("exhausted", 2, "interrupted")):
         record = assert_equals_reference(runs, sweep, seed)
         assert [a["status"] for a in record["attempts"]] == [how, "completed"], (sweep, seed)
+
+
+def test_a_node_that_goes_down_under_running_jobs_requeues_them_and_each_resumes_exactly(sweeps):
+    """`scontrol update NodeName=localhost State=DOWN` while both jobs of a sweep run, then `State=RESUME`: SLURM
+    sends SIGTERM (the runs checkpoint) and requeues the jobs; a requeued job SLURM holds (its launch on the node
+    failed: `launch failed requeued held`) is named by the watchdog with `scontrol release`, which an administrator
+    (this test) then runs, as it resumes a node SLURM drained; each resumed run equals its uninterrupted twin. It
+    runs after the module's other sweeps, whose jobs the down node would interrupt too."""
+    runs = sweeps[0]
+    runs["nodefail"] = sweep = Sweep(runs["whole"].root, "nodefail", "0,1")
+    for seed in (0, 1):
+        wait_for_checkpoint(sweep, seed)
+    jobs = [slurm_id(sweep.record(seed)) for seed in (0, 1)]
+    stop = threading.Event()
+
+    def administrator() -> None:  # brings the node back and releases what SLURM holds, as the watchdog says to
+        while not stop.wait(1.0):
+            node = subprocess.run(["scontrol", "show", "node", "localhost"], capture_output=True, text=True).stdout
+            if re.search(r"State=\S*(DOWN|DRAIN)", node):
+                subprocess.run(["scontrol", "update", "NodeName=localhost", "State=RESUME"], capture_output=True)
+            listed = subprocess.run(["squeue", "-h", "-o", "%i|%r", f"--jobs={','.join(jobs)}"], capture_output=True,
+                                    text=True).stdout
+            for line in listed.splitlines():
+                job, reason = line.split("|", 1)
+                if "held" in reason.lower():
+                    subprocess.run(["scontrol", "release", job], capture_output=True)
+
+    subprocess.run(["scontrol", "update", "NodeName=localhost", "State=DOWN", "Reason=rdr-test"], check=True)
+    deadline = time.monotonic() + 60
+    while any(subprocess.run(["squeue", "-h", "-j", job, "-o", "%T"], capture_output=True, text=True).stdout.strip()
+              == "RUNNING" for job in jobs) and time.monotonic() < deadline:
+        time.sleep(0.5)  # SLURM ends the jobs on the down node
+    admin = threading.Thread(target=administrator, daemon=True)
+    admin.start()
+    try:
+        code, out, err = sweep.finish()
+    finally:
+        stop.set()
+        admin.join(timeout=10)
+        subprocess.run(["scontrol", "update", "NodeName=localhost", "State=RESUME"], capture_output=True)
+    assert code == 0 and "sweep finished: 2 jobs, 2 completed" in out, err[-3000:]
+    for line in out.splitlines():
+        if line.startswith("SLURM holds job"):
+            assert "`scontrol release " in line, line
+    for seed in (0, 1):
+        record = assert_equals_reference(runs, "nodefail", seed)
+        assert [a["status"] for a in record["attempts"]] == ["interrupted", "completed"], record["attempts"]
+        assert record["attempts"][0]["error"].startswith("SIGTERM at step ")
+        assert int(record["slurm"]["restart_count"]) >= 1  # SLURM requeued the same job
