@@ -530,6 +530,10 @@ def pickle_fault(rng: random.Random, work: Path, runs: Runs) -> Outcome:
     except ResultRefused as refusal:
         if str(target) not in str(refusal):
             return Outcome("submitit", what, "failure", f"a refusal that names no file: {refusal}")
+        if how == "writable":  # the remedy it names: remove the write permission, and the result loads
+            place.chmod(place.stat().st_mode & ~stat.S_IWGRP)
+            if job_result(jobs[0], [*MICRO, "seed=0"]).overrides != [*MICRO, "seed=0"]:
+                return Outcome("submitit", what, "failure", "the remedy did not give the job's result")
         return Outcome("submitit", what, "refused", str(refusal)[:160])
     except Exception as err:
         return Outcome("submitit", what, "failure", f"crashed: {type(err).__name__}: {err}")
