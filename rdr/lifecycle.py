@@ -319,7 +319,7 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             for key in (digests.FILES_KEY, digests.FILES_DIGEST_KEY):
                 record.pop(key, None)
             recorded = _write_final_record(directory, record, trainer)
-            if isinstance(err, (OSError, CheckpointError)):
+            if _storage_refused(err):
                 raise StorageFailed(_storage_message(directory, err, recorded)) from err
             raise
     result = record["final_return"]
@@ -344,6 +344,12 @@ def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: di
     directory.write_result(record)
     if not cfg.keep_checkpoint:
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
+
+
+def _storage_refused(err: BaseException) -> bool:
+    """Whether the storage, not the code, ended the run: an OSError, or an error raised because of one (a checkpoint
+    that could not be written, a tracker that could not open its files)."""
+    return isinstance(err, (OSError, CheckpointError)) or isinstance(err.__cause__, OSError)
 
 
 def _storage_message(directory: RunDirectory, err: BaseException, recorded: bool | None) -> str:

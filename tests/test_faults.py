@@ -6,6 +6,7 @@ draw N faults instead of one of each kind: `RDR_SOAK=200 pytest tests/test_fault
 """
 
 import contextlib
+import errno
 import io
 import json
 import math
@@ -386,3 +387,21 @@ def test_a_changed_digest_in_a_completed_record_blames_the_record_not_the_file(r
     assert snapshot(run) == before and "train.csv" not in result.refused
     (skipped,) = load_runs([run]).skipped
     assert "holds digests of its files that were changed" in skipped
+
+
+def test_a_tracker_that_cannot_open_its_files_on_a_full_disk_is_the_storage_message(runs, tmp_path, monkeypatch):
+    """Found by the soak: ENOSPC while TensorBoard opened its event file failed the run with the tracker's own
+    error; a tracker that could not start because of the storage is the storage message."""
+    from rdr import tracking
+
+    def full(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), "events.out.tfevents")
+
+    monkeypatch.setattr(tracking.TensorBoard, "__init__", full)
+    run = copy_of(runs.killed, tmp_path)
+    result = rerun(run, "logger=tensorboard")
+    monkeypatch.undo()
+    assert result.crashed is None
+    assert "logger=tensorboard: could not start" in result.refused and "No space left on device" in result.refused
+    assert f"{run / 'result.json'} records the run as failed" in result.refused and "Free space" in result.refused
+    assert rerun(run).refused is None and exact(run, runs.whole) is None
