@@ -384,6 +384,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         curves.NoCurvesError,
         export.ExportError,
         publish.PublishError,
+        OSError,  # an output that cannot be written (a full disk): the error names the file
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

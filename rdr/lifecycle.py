@@ -24,6 +24,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
+from contextlib import suppress
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -183,8 +184,11 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
                 return _train_in(directory, config, n_actors, placed, identity, stored, found,
                                  found.restored if found else build)
     except CompactHydraException:  # busy, another experiment's files, a checkpoint that fails verification
-        directory.discard_hydra_files()
+        with suppress(OSError):  # a read-only directory: the refusal is the message, not this clean-up
+            directory.discard_hydra_files()
         raise
+    except OSError as err:  # a file written before this attempt's record (the lock, the record itself)
+        raise StorageFailed(_storage_message(directory, err, None)) from None
 
 
 def skip_reason(stored: dict | None, retry: str | None) -> str | None:
@@ -314,9 +318,10 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             steps = trainer.progress.step if isinstance(trainer, Trainer) else 0
             record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
                           steps=steps, finished_at=_now(), final_return=None)  # a completion that failed included
-            record.pop(digests.FILES_KEY, None)
+            for key in (digests.FILES_KEY, digests.FILES_DIGEST_KEY):
+                record.pop(key, None)
             recorded = _write_final_record(directory, record, trainer)
-            if isinstance(err, (OSError, CheckpointError)):
+            if _storage_refused(err):
                 raise StorageFailed(_storage_message(directory, err, recorded)) from err
             raise
     result = record["final_return"]
@@ -337,16 +342,27 @@ def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: di
     record.update(status=Status.COMPLETED, final_return=trainer.final_return(), steps=trainer.progress.step,
                   finished_at=_now())
     attempts.close(record, trainer.wall_time)
-    record[digests.FILES_KEY] = digests.vouched_files(directory.path)
+    record.update(digests.vouched_files(directory.path))
     directory.write_result(record)
     if not cfg.keep_checkpoint:
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
 
 
-def _storage_message(directory: RunDirectory, err: BaseException, recorded: bool) -> str:
-    where = (f"{directory.result_path} records the run as failed" if recorded else
-             f"{directory.result_path} could not be updated either, so it still says running (`python -m analysis "
-             "status` shows the run as interrupted once its files are stale)")
+def _storage_refused(err: BaseException) -> bool:
+    """Whether the storage, not the code, ended the run: an OSError, or an error raised because of one (a checkpoint
+    that could not be written, a tracker that could not open its files)."""
+    return isinstance(err, (OSError, CheckpointError)) or isinstance(err.__cause__, OSError)
+
+
+def _storage_message(directory: RunDirectory, err: BaseException, recorded: bool | None) -> str:
+    """`recorded`: whether result.json now says failed; None: the write failed before this attempt touched it."""
+    if recorded is None:
+        where = f"{directory.result_path} was not changed by this launch"
+    elif recorded:
+        where = f"{directory.result_path} records the run as failed"
+    else:
+        where = (f"{directory.result_path} could not be updated either, so it still says running (`python -m "
+                 "analysis status` shows the run as interrupted once its files are stale)")
     return (f"{err}\n{where}; nothing of the failed write was left behind. Free space (or make {directory.path} "
             "writable) and rerun the same command: it resumes from the last good checkpoint.")
 

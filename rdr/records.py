@@ -27,7 +27,7 @@ import platform
 import socket
 import subprocess
 from collections.abc import Iterable
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -52,8 +52,17 @@ class RunDirectoryBusy(RuntimeError, CompactHydraException):
     """Another process is running this run right now."""
 
 
-class RunRecordUnreadable(RuntimeError, CompactHydraException):
-    """result.json exists but cannot be read as a run record."""
+class RunRecordUnreadable(ValueError, CompactHydraException):
+    """result.json exists but cannot be read as a run record (a ValueError, as every damaged file is: NotAsWritten,
+    safeload.Unreadable)."""
+
+
+def withhold_write_from_others() -> None:
+    """From now on, what this process and its children create (sweep folders, .submitit folders and their pickles,
+    run directories and their files) is writable by its owner only, whatever the umask (002 on clusters whose users
+    share a group): a launcher unpickles what a sweep folder holds (hydra_plugins/rdr_slurm/results.py), and a run's
+    files are its record. Read permission stays as the umask gives it."""
+    os.umask(os.umask(0) | 0o022)
 
 
 def fsync_directory(path: Path) -> None:
@@ -122,6 +131,12 @@ def whole_rows(text: str) -> tuple[list[str] | None, list[list[str]], int]:
     return header, kept, len(lines) - 1 - len(kept) + (bool(text) and not text.endswith("\n"))
 
 
+def header_of(text: bytes) -> list[str] | None:
+    """A CSV log's header; a damaged byte reads as U+FFFD instead of stopping the reader (the log's digests, not
+    its decoding, say whether the file is as written)."""
+    return next(csv.reader(io.StringIO(text.decode(errors="replace"))), None)
+
+
 def csv_text(header: list[str], rows: list[list[str]]) -> bytes:
     """The bytes CsvLog writes for these rows (csv's default dialect: \\r\\n line ends, minimal quoting)."""
     out = io.StringIO()
@@ -140,8 +155,7 @@ class CsvLog:
         self.text = b""
         if path.exists() and path.stat().st_size > 0:
             self.text = path.read_bytes()
-            with open(path, newline="") as f:
-                self.columns = next(csv.reader(f), None)
+            self.columns = header_of(self.text)
 
     @property
     def name(self) -> str:
@@ -188,7 +202,7 @@ class CsvLog:
             return
         atomic_write_bytes(self.path, text)
         self.text = text
-        self.columns = next(csv.reader(io.StringIO(text.decode())), None)
+        self.columns = header_of(text)
 
     def repair(self) -> bool:
         """Put back what this run wrote if the file no longer holds it (lost, cut or edited under the run); whether
@@ -286,9 +300,21 @@ SUMMARY_KEYS = {"algo": ("algo", "name"), "env": ("env", "name"), "beta": ("beta
 """The top-level keys of result.json that repeat a value of its identity (the analysis groups runs by them)."""
 
 
+FILES_KEY = "files"  # in result.json of a completed run: the digests of the files it vouches for (rdr/digests.py)
+FILES_DIGEST_KEY = "files_sha256"  # the SHA-256 of those digests, so a change to them is the record's own damage
+
+
+def files_digest(files: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()
+
+
 def _inconsistency(stored: dict) -> str | None:
-    """Where a record disagrees with itself (a value edited or damaged after it was written): a top-level key
-    against the identity, or the stored config against the identity it was made from."""
+    """Where a record disagrees with itself (a value edited or damaged after it was written): the digests of its
+    files against their own digest, a top-level key against the identity, or the stored config against the
+    identity it was made from."""
+    files, digest = stored.get(FILES_KEY), stored.get(FILES_DIGEST_KEY)
+    if digest is not None and (not isinstance(files, dict) or files_digest(files) != digest):
+        return "holds digests of its files that were changed after the run wrote them"
     identity = stored["identity"]
     for key, where in SUMMARY_KEYS.items():
         node: Any = identity
@@ -304,6 +330,25 @@ def _inconsistency(stored: dict) -> str | None:
     return None
 
 
+def read_json(path: Path) -> Any:
+    """A result.json parsed, for a reader that needs a key or two of it; every reader reads it here or through
+    read_record, so a damaged one (not JSON, not UTF-8) is one refusal naming the file and the remedy."""
+    try:
+        return json.loads(path.read_bytes())
+    except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8
+        raise RunRecordUnreadable(f"{path} cannot be read as a run record ({err}); nothing was changed.\n"
+                                  f"{_RECORD_REMEDY}") from None
+
+
+def read_record(path: Path) -> dict:
+    """A result.json as a run record, refused naming the file where it lacks a key some reader needs."""
+    stored = read_json(path)
+    problem = record_problem(stored)
+    if problem:
+        raise RunRecordUnreadable(f"{path} {problem}; nothing was changed.\n{_RECORD_REMEDY}")
+    return stored
+
+
 def run_dirs_under(roots: Iterable[str | os.PathLike]) -> list[Path]:
     """Every directory at or below `roots` that holds result.json, following symbolic links (a run directory, or a
     folder above it, linked to other storage is a run like any other) and each real directory once: where links
@@ -315,7 +360,11 @@ def run_dirs_under(roots: Iterable[str | os.PathLike]) -> list[Path]:
             continue
         seen: set[tuple[int, int]] = set()
         for folder, subfolders, files in os.walk(root, followlinks=True):
-            info = os.stat(folder)
+            try:
+                info = os.stat(folder)
+            except FileNotFoundError:  # removed since it was listed (a launch's .hydra_pending/ moved into place)
+                subfolders.clear()
+                continue
             if (info.st_dev, info.st_ino) in seen:  # a link back up the tree: do not walk it again
                 subfolders.clear()
                 continue
@@ -324,6 +373,18 @@ def run_dirs_under(roots: Iterable[str | os.PathLike]) -> list[Path]:
             if RESULT in files:
                 found.setdefault((info.st_dev, info.st_ino), Path(folder))
     return sorted(found.values())
+
+
+def _remove_pending(pending: Path) -> None:
+    """Remove the emptied .hydra_pending/, unless a launch of the same run (a second sweep started at once) is writing
+    its own files there right now: that launch adopts or discards them itself."""
+    try:
+        pending.rmdir()
+    except FileNotFoundError:
+        pass
+    except OSError as err:
+        if err.errno != errno.ENOTEMPTY:
+            raise
 
 
 class RunDirectory:
@@ -338,18 +399,7 @@ class RunDirectory:
         self.train_log = CsvLog(self.path / TRAIN)
 
     def read_result(self) -> dict | None:
-        if not self.result_path.exists():
-            return None
-        try:
-            stored = json.loads(self.result_path.read_bytes())
-        except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8
-            raise RunRecordUnreadable(
-                f"{self.result_path} cannot be read as a run record ({err}); nothing was changed.\n"
-                f"{_RECORD_REMEDY}") from None
-        problem = record_problem(stored)
-        if problem:
-            raise RunRecordUnreadable(f"{self.result_path} {problem}; nothing was changed.\n{_RECORD_REMEDY}")
-        return stored
+        return read_record(self.result_path) if self.result_path.exists() else None
 
     def check_identity(self, identity: dict) -> dict | None:
         """The stored result, after checking that it belongs to the same experiment as `identity`
@@ -367,15 +417,16 @@ class RunDirectory:
         final = self.path / HYDRA_DIR
         final.mkdir(exist_ok=True)
         for item in pending.iterdir():
-            os.replace(item, final / item.name)
-        pending.rmdir()
+            with suppress(FileNotFoundError):  # taken by a launch of the same run at the same moment
+                os.replace(item, final / item.name)
+        _remove_pending(pending)
 
     def discard_hydra_files(self) -> None:
         pending = self.path / HYDRA_PENDING
         if pending.is_dir():
             for item in pending.iterdir():
-                item.unlink()
-            pending.rmdir()
+                item.unlink(missing_ok=True)
+            _remove_pending(pending)
 
     def remove_if_refused(self) -> None:
         """After a launch refused before it claimed the directory: drop this launch's pending .hydra files, and

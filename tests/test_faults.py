@@ -6,12 +6,16 @@ draw N faults instead of one of each kind: `RDR_SOAK=200 pytest tests/test_fault
 """
 
 import contextlib
+import errno
 import io
 import json
+import math
 import os
 import pickle
 import random
 import shutil
+import stat
+import warnings
 from pathlib import Path
 
 import pytest
@@ -24,6 +28,8 @@ from faults import (
     leftovers,
     micro,
     one_fault,
+    read_only,
+    readers_crash,
     reference_runs,
     rerun,
     snapshot,
@@ -35,6 +41,7 @@ from hydra.core.hydra_config import HydraConfig
 
 from analysis.cli import main as analysis_main
 from analysis.runs import load_runs
+from analysis.trajectories import load_run
 from rdr import checkpoint, plan
 from rdr.digests import NotAsWritten
 from rdr.records import RunDirectory, run_dirs_under
@@ -278,3 +285,124 @@ def test_jobs_that_differ_only_in_a_runtime_key_are_named_before_launch(tmp_path
     assert plan.shared_directories([jobs[0], [*jobs[0], "seed=1"]], [plan.job_dir(configs[0]), plan.job_dir(seed1)]) \
         == []
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_at_any_write_or_fsync_of_a_run_is_one_message(runs, tmp_path):
+    """Every write path: ENOSPC from each write and fsync of a resume in turn (the run's record, the lock, the logs,
+    the checkpoint, agent.pt, the trajectories): the storage message naming the run, nothing of the failed write
+    left, and the rerun in place exact; or, where the failed write is one the run does without, exact at once."""
+    with full_disk_from(math.inf) as calls:
+        assert rerun(copy_of(runs.killed, tmp_path / "count")).refused is None
+    assert calls[0] > 10
+    for at in range(1, calls[0] + 1):
+        run = copy_of(runs.killed, tmp_path / str(at))
+        with full_disk_from(at):
+            first = rerun(run)
+        assert first.crashed is None, (at, first.crashed)
+        assert leftovers(run) == [], at
+        if first.refused is not None:
+            assert "No space left on device" in first.refused and "Free space" in first.refused, (at, first.refused)
+            assert str(run) in first.refused and len(first.refused.splitlines()) <= 3
+            assert rerun(run).refused is None
+        assert exact(run, runs.whole) is None, at
+
+
+@pytest.mark.parametrize("name", ["result.json", "eval.csv", "train.csv"])
+@pytest.mark.parametrize("which", ["whole", "killed"])
+def test_a_byte_that_is_not_utf8_is_a_refusal_naming_the_file_for_every_reader(runs, tmp_path, name, which):
+    """A flipped bit that leaves a text file undecodable: the rerun, the dry run, the analysis and the loaders of
+    agent.pt and the trajectories refuse it naming the file (or repair it from the checkpoint); none raises
+    UnicodeDecodeError."""
+    run = copy_of(getattr(runs, which), tmp_path)
+    target = run / name
+    data = bytearray(target.read_bytes())
+    data[len(data) // 2] = 0xFF
+    target.write_bytes(bytes(data))
+    assert readers_crash(run, runs) is None
+    result = rerun(run)
+    assert result.crashed is None
+    assert str(target) in (result.refused or result.stderr) or exact(run, runs.whole) is None
+    if name == "result.json":
+        for load in (load_agent, load_run):
+            with pytest.raises(ValueError, match=f"{target} cannot be read as a run record"):
+                load(run)
+
+
+def test_a_read_only_run_directory_is_the_storage_message_and_changes_nothing(runs, tmp_path):
+    run = copy_of(runs.killed, tmp_path)
+    before = snapshot(run)
+    with read_only(run):
+        result = rerun(run)
+    assert f"Read-only file system: '{run / '.lock'}'" in result.refused and "make" in result.refused
+    assert f"{run / 'result.json'} was not changed by this launch" in result.refused and snapshot(run) == before
+    assert rerun(run).refused is None and exact(run, runs.whole) is None
+
+
+def test_a_result_pickle_others_can_write_is_never_loaded_and_a_damaged_one_is_refused(tmp_path):
+    """The SLURM launcher unpickles a job's result only from a file and folders no one else can write, and refuses a
+    cut or replaced one, each naming the file (hydra_plugins/rdr_slurm/results.py)."""
+    from hydra.core.utils import JobReturn, JobStatus
+    from submitit.core.utils import cloudpickle_dump
+    from submitit.slurm.slurm import SlurmJob
+
+    from hydra_plugins.rdr_slurm.results import ResultRefused, job_result
+
+    folder = tmp_path / "sweep" / ".submitit" / "7"
+    folder.mkdir(parents=True, mode=0o755)
+    job = SlurmJob(folder, "7_0")
+    pickle_path = job.paths.result_pickle
+    cloudpickle_dump(("success", JobReturn(overrides=["seed=0"], status=JobStatus.COMPLETED)), pickle_path)
+    pickle_path.chmod(0o644)
+    assert job_result(job, ["seed=0"]).status == JobStatus.COMPLETED
+    for place in (pickle_path, folder, folder.parent, tmp_path / "sweep"):
+        place.chmod(place.stat().st_mode | stat.S_IWGRP)
+        with pytest.raises(ResultRefused, match=f"{pickle_path} was not loaded: {place} can be written by its group"):
+            job_result(job, ["seed=0"])
+        place.chmod(place.stat().st_mode & ~stat.S_IWGRP)
+    if os.getuid() == 0:  # only root can give a file away
+        os.chown(folder, 4321, -1)
+        with pytest.raises(ResultRefused, match=f"{folder} belongs to user id 4321"):
+            job_result(job, ["seed=0"])
+        os.chown(folder, 0, -1)
+    with pytest.raises(ResultRefused, match=f"{pickle_path} holds the result of another job"):
+        job_result(job, ["seed=1"])
+    pickle_path.write_bytes(pickle_path.read_bytes()[:40])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # submitit's "EOFError on file ..., trying again"
+        with pytest.raises(ResultRefused, match=f"{pickle_path} cannot be read as the job's result"):
+            job_result(job, ["seed=0"])
+
+
+def test_a_changed_digest_in_a_completed_record_blames_the_record_not_the_file(runs, tmp_path):
+    """A bit flip in result.json's digest of train.csv once made the rerun warn that train.csv was changed, and
+    restoring train.csv could not help; the record's digest of its digests names result.json instead."""
+    run = copy_of(runs.whole, tmp_path)
+    record = json.loads((run / "result.json").read_text())
+    digest = record["files"]["train.csv"]["sha256"]
+    record["files"]["train.csv"]["sha256"] = ("1" if digest[0] == "0" else "0") + digest[1:]
+    (run / "result.json").write_text(json.dumps(record, indent=2))
+    before = snapshot(run)
+    result = rerun(run)
+    assert f"{run / 'result.json'} holds digests of its files that were changed after the run wrote them" in \
+        result.refused and "Restore it from a backup, or move it away" in result.refused
+    assert snapshot(run) == before and "train.csv" not in result.refused
+    (skipped,) = load_runs([run]).skipped
+    assert "holds digests of its files that were changed" in skipped
+
+
+def test_a_tracker_that_cannot_open_its_files_on_a_full_disk_is_the_storage_message(runs, tmp_path, monkeypatch):
+    """Found by the soak: ENOSPC while TensorBoard opened its event file failed the run with the tracker's own
+    error; a tracker that could not start because of the storage is the storage message."""
+    from rdr import tracking
+
+    def full(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), "events.out.tfevents")
+
+    monkeypatch.setattr(tracking.TensorBoard, "__init__", full)
+    run = copy_of(runs.killed, tmp_path)
+    result = rerun(run, "logger=tensorboard")
+    monkeypatch.undo()
+    assert result.crashed is None
+    assert "logger=tensorboard: could not start" in result.refused and "No space left on device" in result.refused
+    assert f"{run / 'result.json'} records the run as failed" in result.refused and "Free space" in result.refused
+    assert rerun(run).refused is None and exact(run, runs.whole) is None

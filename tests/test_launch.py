@@ -2,13 +2,14 @@
 
 import json
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import CONF, compose_config
+from helpers import CONF, SMOKE, compose_config
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
@@ -32,10 +33,11 @@ SMALL = ["algo.hidden=[16]", "algo.batch_size=16", "trajectory_starts=0"]
 SMALL_SEGMENT = "algo.batch_size=16,algo.hidden=[16]"
 
 
-def launch(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+def launch(*args: str, cwd: Path, umask: int | None = None) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.run([sys.executable, str(ROOT / "launch.py"), *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=600,
+                          preexec_fn=None if umask is None else lambda: os.umask(umask))
 
 
 @pytest.mark.parametrize("algo", group("algo"))
@@ -210,9 +212,14 @@ def test_a_diverging_job_does_not_touch_the_others_and_status_reports_it(tmp_pat
 
 
 def test_submitit_local_runs_the_slurm_code_path(tmp_path):
+    """... under a umask of 000, creating nothing that group or others can write (sweep folder, .submitit folders
+    and pickles, run directories and their files), and the result pickles it loaded were its own."""
     done = launch("-m", "launcher=submitit_local", "seed=0,1", "budget=smoke", *SMALL, f"run_root={tmp_path}",
-                  "progress=false", cwd=tmp_path)
+                  "progress=false", cwd=tmp_path, umask=0)
     assert done.returncode == 0, done.stderr[-2000:]
+    created = [tmp_path / "default", *(tmp_path / "default").rglob("*")]
+    assert len(created) > 40 and any(p.suffix == ".pkl" for p in created)
+    assert [p for p in created if p.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH)] == []
     records = [json.loads(p.read_text()) for p in (tmp_path / "default").rglob("result.json")]
     assert sorted(r["seed"] for r in records) == [0, 1] and {r["status"] for r in records} == {"completed"}
     assert {r["torch_threads"] for r in records} == {1}
@@ -267,3 +274,14 @@ def test_runs_default_to_two_threads_and_parallel_launchers_to_one(monkeypatch):
     assert compose_config("launcher=local").threads == 1
     monkeypatch.setattr(rdr.config, "cpu_count", lambda: 1)
     assert compose_config().threads == 1
+
+
+def test_a_sweep_folder_that_cannot_be_written_is_the_storage_message_before_any_job(tmp_path):
+    """The sweeper's first write (its ledger) fails like a full disk would: one message naming the folder, no
+    traceback, nothing launched."""
+    (tmp_path / "a_file").write_text("")
+    done = launch("-m", "seed=0", "algo=td3", "beta=0", *SMOKE, f"run_root={tmp_path / 'a_file' / 'runs'}",
+                  "progress=false", cwd=tmp_path)
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    assert f"Not a directory: '{tmp_path / 'a_file' / 'runs' / 'default'}'" in done.stderr
+    assert "nothing was launched and no run was changed. Free space" in done.stderr
