@@ -12,7 +12,6 @@ nothing. Unfinished runs are left out: they resume, with the logger on their com
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,7 @@ from omegaconf.errors import OmegaConfBaseException
 from analysis.runs import RunSet
 from rdr import tracking
 from rdr.config import Config, LoggerConfig
-from rdr.records import RESULT
+from rdr.records import RESULT, read_json
 from rdr.run_record import ENDED, Status
 from rdr.wording import plural
 
@@ -78,7 +77,7 @@ def run_config(run_dir: Path, logger: LoggerConfig) -> Config:
     """The run's stored config with this logger, its run root the folder that holds its sweep directory (so the
     backends find what a live run of it would have written: the W&B id, the MLflow store and experiment). The algo
     node stays the stored mapping: the backends read it as values only, so no algorithm's schema is needed."""
-    stored = json.loads((run_dir / RESULT).read_text())["config"]
+    stored = read_json(run_dir / RESULT)["config"]
     try:
         cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(Config), stored))
     except OmegaConfBaseException as err:

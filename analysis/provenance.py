@@ -8,7 +8,6 @@ compared for a sweep whose own runs would otherwise be the measurement.
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from dataclasses import dataclass
 from analysis.runs import Run
 from rdr.attempts import recorded
 from rdr.rates import reference_rate
+from rdr.records import RESULT, read_record
 
 PAPER_STEPS = 1_000_000
 """The paper's protocol: 1M environment steps per run (Section IV.A)."""
@@ -60,7 +60,7 @@ def provenance(runs: Sequence[Run]) -> Provenance:
     seconds = 0.0
     estimate: float | None = 0.0
     for run in runs:
-        record = json.loads((run.path / "result.json").read_text())
+        record = read_record(run.path / RESULT)
         commits[(record.get("git_commit"), bool(record.get("git_dirty")))] += 1
         versions[", ".join(f"{k} {v}" for k, v in sorted((record.get("versions") or {}).items()))] += 1
         for attempt in recorded(record):

@@ -12,13 +12,12 @@ is never overwritten: if it differs, the copy stops and names it.
 from __future__ import annotations
 
 import filecmp
-import json
 import shutil
 import sys
 from pathlib import Path
 
 from rdr.digests import completed_run_problems
-from rdr.records import run_dirs_under
+from rdr.records import RESULT, RunRecordUnreadable, read_record, run_dirs_under
 from rdr.run_record import Status
 
 PUBLISHED = ("result.json", "eval.csv", "train.csv")
@@ -63,7 +62,11 @@ def publish(sweep: Path, dest: Path) -> int:
         else:
             _copy(sweep / PLAN, target)
     for run_dir in run_dirs_under([sweep]):
-        record = json.loads((run_dir / "result.json").read_text())
+        try:
+            record = read_record(run_dir / RESULT)
+        except RunRecordUnreadable as err:
+            print(f"not published, unreadable: {err}", file=sys.stderr)  # noqa: T201
+            continue
         if record.get("status") != Status.COMPLETED:
             continue
         problems = completed_run_problems(run_dir, record, only=vouched_published(record))
