@@ -1,0 +1,6 @@
+- seed=2
+- algo=cal
+- beta=0.0001
+- experiment=reference
+- launcher=local
+- progress=False

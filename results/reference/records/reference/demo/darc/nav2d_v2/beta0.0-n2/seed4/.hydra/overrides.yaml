@@ -1,0 +1,6 @@
+- seed=4
+- algo=darc
+- beta=0
+- experiment=reference
+- launcher=local
+- progress=False

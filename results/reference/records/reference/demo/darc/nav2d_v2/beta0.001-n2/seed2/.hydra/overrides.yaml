@@ -1,0 +1,6 @@
+- seed=2
+- algo=darc
+- beta=0.001
+- experiment=reference
+- launcher=local
+- progress=False

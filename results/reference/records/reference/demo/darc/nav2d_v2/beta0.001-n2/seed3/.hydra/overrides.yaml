@@ -1,0 +1,6 @@
+- seed=3
+- algo=darc
+- beta=0.001
+- experiment=reference
+- launcher=local
+- progress=False
