@@ -174,8 +174,8 @@ def _task_sections(report: Report) -> list[str]:
             ci = f"[{_num(cell.ci.low)}, {_num(cell.ci.high)}]" if cell.ci else "-"
             value = f"{_num(s.mean)} ± {_num(s.std)}" if s.n > 1 else _num(s.mean)
             lines.append(f"| {cell.name} | {value} | {ci} | {_seeds(cell)} | {_versus(cell)} | {_paper(cell)} |")
-        lines += ["", "Final return: mean ± std (ddof 1) over the completed seeds. 95% CI (from "
-                  f"{MIN_SEEDS} seeds): percentile bootstrap of "
+        lines += ["", "Final return: mean ± std (ddof 1) over the completed seeds. 95% CI (given "
+                  f"{MIN_SEEDS} or more seeds): percentile bootstrap of "
                   f"the mean ({report.reps} resamples of the seeds, random state {report.seed}). Vs beta = 0: the "
                   "difference of means from the same algorithm's beta = 0 cell with its bootstrap interval, ↑ or ↓ "
                   f"where Welch's t-test gives p < {ALPHA:g} (the paper's marking). Paper: {_budget_note(cells)}.", "",
