@@ -12,7 +12,7 @@ from analysis.report_page import REMEDIES
 from analysis.rescoring import UNSCORED
 from analysis.runs import STATUSES, load_runs, recompute_final_return
 from rdr import tracking
-from rdr.digests import FILES_KEY, completed_run_problems, vouched_files
+from rdr.digests import completed_run_problems, vouched_files
 from rdr.records import RunDirectory
 from rdr.run_record import Status, final_return
 
@@ -63,7 +63,7 @@ def test_every_reader_gives_the_legacy_runs_final_return_bit_for_bit(tmp_path):
         assert recompute_final_return(evals, budget["total_steps"], budget["final_window"]) == record["final_return"]
         assert runs[run_dir].final_return == record["final_return"]
         copy = shutil.copytree(run_dir, tmp_path / str(k))
-        record[FILES_KEY] = vouched_files(copy)
+        record.update(vouched_files(copy))  # the files' digests and the digest of those, as a completed record
         assert completed_run_problems(copy, record) == []
         record["final_return"] = math.nextafter(record["final_return"], math.inf)
         (problem,) = completed_run_problems(copy, record)
