@@ -24,7 +24,7 @@ from analysis.layout import fit_text
 from analysis.provenance import Provenance, provenance
 from analysis.report_cells import ReportCell, build_cells
 from analysis.runs import Run, RunSet
-from analysis.sweep_plan import JobKey, SweepPlan, plan_of, read_plans, run_overrides
+from analysis.sweep_plan import LAUNCH, JobKey, SweepPlan, plan_of, read_plans, run_overrides
 from rdr.run_record import Status
 
 README = "README.md"
@@ -47,6 +47,8 @@ class Placement:
 
     plan: SweepPlan
     cell: JobKey
+    seed: str
+    """The run's own seed, as its overrides name it."""
     seeds: tuple[str, ...]
 
 
@@ -98,10 +100,10 @@ def _placement(run_dir: Path, plans: Sequence[SweepPlan]) -> Placement | None:
     if plan is None or overrides is None:
         return None
     cell = plan.cell_of(overrides)
-    seeds = plan.seeds().get(cell)
-    if seeds is None or overrides.get("seed", "") not in seeds:
+    seeds, seed = plan.seeds.get(cell), overrides.get("seed", "")
+    if seeds is None or seed not in seeds:
         return None
-    return Placement(plan, cell, tuple(seeds))
+    return Placement(plan, cell, seed, tuple(seeds))
 
 
 def _command(cell: ReportCell, placed: dict[Path, Placement]) -> str:
@@ -114,14 +116,14 @@ def _command(cell: ReportCell, placed: dict[Path, Placement]) -> str:
         return "(no .hydra/overrides.yaml: the launch command is not recorded)"
     seeds = ",".join(str(r.seed) for r in cell.runs)
     line = [f"{k}={v}" for k, v in overrides.items() if k != "seed"] + [f"seed={seeds}"]
-    return " ".join(["python launch.py", *(["-m"] if len(cell.runs) > 1 else []), *line])
+    return " ".join([LAUNCH, *(["-m"] if len(cell.runs) > 1 else []), *line])
 
 
 def _not_started(plans: Sequence[SweepPlan], placed: dict[Path, Placement]) -> list[tuple[SweepPlan, JobKey,
                                                                                           list[str]]]:
     """The planned jobs with no run directory at all (an unreadable one counts as started: it is listed apart)."""
-    started = {(id(where.plan), where.cell, run_overrides(path).get("seed", "")) for path, where in placed.items()}
-    return [(plan, key, left) for plan in plans for key, seeds in plan.seeds().items()
+    started = {(id(where.plan), where.cell, where.seed) for where in placed.values()}
+    return [(plan, key, left) for plan in plans for key, seeds in plan.seeds.items()
             if (left := [s for s in seeds if (id(plan), key, s) not in started])]
 
 

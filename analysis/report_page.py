@@ -95,7 +95,7 @@ def _what_was_run(report: Report) -> str:
     runs, prov = report.runset.runs, report.provenance
     lines = ["## What was run", ""]
     for plan in report.plans:
-        lines.append(f"- **Sweep** `{report.relative(plan.root)}`: `python launch.py -m {' '.join(plan.command)}`, "
+        lines.append(f"- **Sweep** `{report.relative(plan.root)}`: `{plan.launch_line}`, "
                      f"{plural(len(plan.jobs), 'job')} planned")
     statuses = Counter(r.status for r in runs)
     found = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items(), key=lambda item: item[0] != Status.COMPLETED))

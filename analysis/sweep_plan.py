@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from omegaconf import OmegaConf
@@ -41,7 +42,7 @@ class SweepPlan:
     jobs: tuple[dict[str, str], ...]
     """Every planned job's overrides."""
 
-    @property
+    @cached_property
     def varying(self) -> list[str]:
         """The keys whose value differs between jobs, in the order the first job names them."""
         keys = list(dict.fromkeys(k for job in self.jobs for k in job))
@@ -50,12 +51,18 @@ class SweepPlan:
     def cell_of(self, overrides: dict[str, str]) -> JobKey:
         return tuple((k, overrides.get(k, "")) for k in self.varying if k != "seed")
 
+    @cached_property
     def seeds(self) -> dict[JobKey, list[str]]:
-        """The planned seeds of each cell, in plan order."""
+        """The planned seeds of each cell, in plan order (computed once: every run of the sweep asks)."""
         found: dict[JobKey, list[str]] = {}
         for job in self.jobs:
             found.setdefault(self.cell_of(job), []).append(job.get("seed", ""))
         return found
+
+    @property
+    def launch_line(self) -> str:
+        """The command that launched the sweep."""
+        return " ".join([LAUNCH, "-m", *self.command])
 
     def rerun_command(self, cell: JobKey) -> str:
         """The command that runs this cell's planned jobs: the sweep's command with the cell's values in place

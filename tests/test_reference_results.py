@@ -66,7 +66,7 @@ def test_reference_preset_is_the_published_sweep_and_a_cell_command_runs_that_ce
 
     (plan,) = read_plans([RECORDS])
     assert plan.command == ("experiment=reference", "launcher=local", "progress=false")
-    cells = plan.seeds()
+    cells = plan.seeds
     assert len(plan.jobs) == 50 and all(seeds == ["0", "1", "2", "3", "4"] for seeds in cells.values())
     assert {tuple(dict(cell).values()) for cell in cells} == {
         *((algo, beta) for algo in ("darc", "cal") for beta in ("0", "0.0001", "0.001", "0.01")),
