@@ -64,6 +64,8 @@ class Report:
     """ReportCell.key -> the command that reruns the cell."""
     not_started: list[tuple[SweepPlan, JobKey, list[str]]]
     """Planned jobs with no run directory: the plan, the cell's values, its seeds not started."""
+    plan_problems: list[str]
+    """The multirun.yaml files that could not be read, and why: their runs count the seeds found."""
     reps: int = aggregate.REPS
     seed: int = aggregate.SEED
     """The bootstrap's replicates and random state."""
@@ -77,13 +79,15 @@ class Report:
 
 def build_report(roots: Sequence[str], out: Path, runset: RunSet, reps: int = aggregate.REPS,
                  seed: int = aggregate.SEED) -> Report:
-    plans = read_plans([Path(r) for r in roots])
+    plan_problems: list[str] = []
+    plans = read_plans([Path(r) for r in roots], plan_problems)
     places = [r.path for r in runset.runs] + [skipped_path(line) for line in runset.skipped]
     placed = {path: where for path in places if (where := _placement(path, plans)) is not None}
     planned = {path: tuple(map(int, where.seeds)) for path, where in placed.items()}
     cells = build_cells(runset.runs, planned, reps, seed)
     report = Report(tuple(roots), out, runset, plans, cells, provenance(runset.runs),
-                    {cell.key: _command(cell, placed) for cell in cells}, _not_started(plans, placed), reps, seed)
+                    {cell.key: _command(cell, placed) for cell in cells}, _not_started(plans, placed), plan_problems,
+                    reps, seed)
     _add_figures(report, reps, seed)
     return report
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Iterable
+from pathlib import Path
 
 import pandas as pd
 
@@ -256,6 +257,10 @@ def _left_out(report: Report) -> str:
         path, _, why = line.partition(": ")
         lines.append(f"- `{report.relative(skipped_path(line))}`: unreadable or damaged ("
                      f"{why.splitlines()[0]}): {DAMAGED_REMEDY}")
+    for line in report.plan_problems:
+        path, _, why = line.partition(": ")
+        lines.append(f"- `{report.relative(Path(path))}`: the sweep's plan is unreadable ({why}), so its planned jobs "
+                     "are unknown: its runs count the seeds found")
     for line in report.runset.warnings:
         lines.append(f"- warning: {line}")
     if len(lines) == 2:

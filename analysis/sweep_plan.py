@@ -74,12 +74,18 @@ class SweepPlan:
         return " ".join([LAUNCH, "-m", *line])
 
 
-def read_plans(roots: Sequence[Path]) -> list[SweepPlan]:
+def read_plans(roots: Sequence[Path], problems: list[str] | None = None) -> list[SweepPlan]:
     """The plan of every sweep folder under ``roots`` (or at them, or above a run given directly) that holds a
-    readable multirun.yaml, sorted by folder."""
+    multirun.yaml, sorted by folder; one that cannot be read is left out, and named in ``problems``."""
     places = {p.resolve(): p for root in roots for p in _plan_files(root)}
-    plans = [_read_plan(places[key]) for key in sorted(places)]
-    return [p for p in plans if p is not None]
+    plans = []
+    for key in sorted(places):
+        try:
+            plans.append(_read_plan(places[key]))
+        except Exception as err:  # noqa: BLE001 - any unreadable plan: its runs are still reported, as found
+            if problems is not None:
+                problems.append(f"{places[key]}: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
+    return plans
 
 
 def _plan_files(root: Path) -> list[Path]:
@@ -89,14 +95,11 @@ def _plan_files(root: Path) -> list[Path]:
     return found + [p for p in sorted(root.rglob(PLAN_FILE)) if p.parent.resolve() not in inside]
 
 
-def _read_plan(path: Path) -> SweepPlan | None:
-    try:
-        cfg = OmegaConf.load(path)
-        sweeper = OmegaConf.to_container(cfg.hydra.sweeper, resolve=False)
-        command = [str(o) for o in cfg.hydra.overrides.task]
-        jobs = union_jobs(sweeper.get("params"), sweeper.get("grids"), command)
-    except Exception:  # noqa: BLE001 - any unreadable plan: the runs are reported as found, without a plan
-        return None
+def _read_plan(path: Path) -> SweepPlan:
+    cfg = OmegaConf.load(path)
+    sweeper = OmegaConf.to_container(cfg.hydra.sweeper, resolve=False)
+    command = [str(o) for o in cfg.hydra.overrides.task]
+    jobs = union_jobs(sweeper.get("params"), sweeper.get("grids"), command)
     return SweepPlan(path.parent, tuple(command), tuple(parse_overrides(job) for job in jobs))
 
 

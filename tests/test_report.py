@@ -116,6 +116,9 @@ def test_one_seed_sweep_without_a_plan(tmp_path):
     # the rerun command comes from the run's own overrides
     assert "| 2DNav-v2: CAL + RDR, beta=0.001 | `python launch.py algo=cal beta=0.001 experiment=test seed=0` |" in page
     assert "Nothing: every planned run completed" in page
+    (root / "multirun.yaml").write_text("hydra: [not, a, plan")  # a damaged plan is named, never silently dropped
+    page = _page(root, tmp_path / "page")
+    assert "multirun.yaml`: the sweep's plan is unreadable (" in page and "| 1/1 found (0) |" in page
 
 
 @pytest.mark.parametrize("number", [1, 2, 3])
