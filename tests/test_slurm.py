@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -127,18 +128,6 @@ def slurm_id(record: dict) -> str:
     return f"{ids['array_job_id']}_{ids['array_task_id']}" if "array_job_id" in ids else ids["job_id"]
 
 
-def wait_for_checkpoint(sweep: Sweep, seed: int, timeout: float = 300) -> dict:
-    """The record of the seed's run once its first checkpoint exists (the run is then mid-way)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        dirs = list((sweep.root / sweep.name).glob(f"smoke/td3/*/*/*/seed{seed}/checkpoint.pt"))
-        if dirs:
-            return json.loads((dirs[0].parent / "result.json").read_text())
-        assert sweep.proc.poll() is None, sweep.proc.communicate()
-        time.sleep(0.1)
-    raise AssertionError(f"no checkpoint of seed {seed} in sweep {sweep.name} after {timeout} s")
-
-
 def job_pid(job_id: str) -> int:
     """The job's Python process (submitit's runner, not the srun that started it), found by its SLURM_JOB_ID."""
     for proc in Path("/proc").iterdir():
@@ -162,18 +151,44 @@ def process_state(pid: int) -> tuple[str, bool] | None:
     return re.search(r"^State:\s*(\S)", status, re.M).group(1), any(int(mask, 16) for mask in pending)
 
 
-def hold_until_time_limit_warning(sweep: Sweep, seed: int) -> None:
-    """Stop the run at its first checkpoint until SLURM's time-limit warning comes (slurmstepd sends SIGCONT
-    with it), so that it lands mid-run however fast this machine trains."""
-    pid = job_pid(wait_for_checkpoint(sweep, seed)["slurm"]["job_id"])
-    os.kill(pid, signal.SIGSTOP)
-    deadline = time.monotonic() + 120
-    while (state := process_state(pid)) is not None and state[0] != "T" and time.monotonic() < deadline:
-        time.sleep(0.01)  # the stop takes effect
-    while (state := process_state(pid)) == ("T", False) and time.monotonic() < deadline:
-        time.sleep(0.2)
+def stop_at_checkpoint(sweep: Sweep, seed: int, timeout: float = 300) -> int:
+    """The seed's run, found as soon as its job runs and stopped (SIGSTOP) the moment its first checkpoint
+    exists; its pid. A fault sent to the stopped run lands mid-run however fast the machine trains: found by a
+    slower poll, a 1000-step run could end before the fault came and the fault would find nothing to interrupt."""
+    deadline = time.monotonic() + timeout
+    pid = None
+    while time.monotonic() < deadline:
+        found = list((sweep.root / sweep.name).glob(f"smoke/td3/*/*/*/seed{seed}/result.json"))
+        if found and pid is None and (slurm := json.loads(found[0].read_text()).get("slurm")):
+            pid = job_pid(slurm["job_id"])
+        if pid is not None and (found[0].parent / "checkpoint.pt").exists():
+            os.kill(pid, signal.SIGSTOP)
+            while (state := process_state(pid)) is not None and state[0] != "T" and time.monotonic() < deadline:
+                time.sleep(0.01)  # the stop takes effect
+            return pid
+        assert sweep.proc.poll() is None, sweep.proc.communicate()
+        time.sleep(0.005)
+    raise AssertionError(f"no checkpoint of seed {seed} in sweep {sweep.name} after {timeout} s")
+
+
+def continue_when_signalled(pid: int, timeout: float = 120) -> None:
+    """Continue the stopped run once a signal is pending for it (SLURM's SIGTERM or USR2; slurmstepd may send
+    SIGCONT itself, or SIGKILL), so that the run handles the fault at its next step."""
+    deadline = time.monotonic() + timeout
+    while process_state(pid) == ("T", False) and time.monotonic() < deadline:
+        time.sleep(0.05)
     with contextlib.suppress(ProcessLookupError):
         os.kill(pid, signal.SIGCONT)
+
+
+def fault_mid_run(sweep: Sweep, seed: int, fault: Callable[[dict], object]) -> None:
+    """Stop the seed's run at its first checkpoint, call `fault` with its record, and continue the run once the
+    fault's signal is pending."""
+    pid = stop_at_checkpoint(sweep, seed)
+    try:
+        fault(sweep.record(seed))
+    finally:
+        continue_when_signalled(pid)
 
 
 def node_cpus() -> tuple[int, int]:
@@ -181,11 +196,10 @@ def node_cpus() -> tuple[int, int]:
     return int(re.search(r"CPUTot=(\d+)", node).group(1)), int(re.search(r"CPUAlloc=(\d+)", node).group(1))
 
 
-def preempt(sweep: Sweep, seed: int) -> None:
-    """A job of partition urgent asks for the free CPUs and one more: SLURM preempts the run's job (partition
+def preempt(job: str) -> None:
+    """A job of partition urgent asks for the free CPUs and one more: SLURM preempts `job` (partition
     preemptible, PreemptMode=REQUEUE; the other partitions' jobs are never preempted). Tried again if jobs
     ending meanwhile made room without preempting."""
-    job = slurm_id(wait_for_checkpoint(sweep, seed))
     for _ in range(10):
         total, allocated = node_cpus()
         urgent = subprocess.run(["sbatch", "--parsable", "-p", "urgent", f"--cpus-per-task={total - allocated + 1}",
@@ -211,12 +225,14 @@ def sweeps(tmp_path_factory):
             "exhausted": Sweep(root, "exhausted", "2", *ONE_MINUTE, "hydra.launcher.max_num_timeout=0")}
     faults = runs["faults"]
     actions = [
-        lambda: subprocess.run(["scontrol", "requeue", slurm_id(wait_for_checkpoint(faults, 0))], check=True),
-        lambda: subprocess.run(["scancel", slurm_id(wait_for_checkpoint(faults, 1))], check=True),
-        lambda: os.kill(job_pid(wait_for_checkpoint(faults, 2)["slurm"]["job_id"]), signal.SIGKILL),
-        lambda: preempt(runs["preempt"], 0),
-        lambda: hold_until_time_limit_warning(runs["timelimit"], 1),
-        lambda: hold_until_time_limit_warning(runs["exhausted"], 2),
+        lambda: fault_mid_run(faults, 0, lambda record: subprocess.run(["scontrol", "requeue", slurm_id(record)],
+                                                                       check=True)),
+        lambda: fault_mid_run(faults, 1, lambda record: subprocess.run(["scancel", slurm_id(record)], check=True)),
+        lambda: fault_mid_run(faults, 2, lambda record: os.kill(job_pid(record["slurm"]["job_id"]), signal.SIGKILL)),
+        lambda: fault_mid_run(runs["preempt"], 0, lambda record: preempt(slurm_id(record))),
+        # the fault is SLURM's own: the time limit's warning comes 30-60 s after the start
+        lambda: fault_mid_run(runs["timelimit"], 1, lambda record: None),
+        lambda: fault_mid_run(runs["exhausted"], 2, lambda record: None),
     ]
     errors = []
 
@@ -332,8 +348,14 @@ def test_a_node_that_goes_down_under_running_jobs_requeues_them_and_each_resumes
     runs after the module's other sweeps, whose jobs the down node would interrupt too."""
     runs = sweeps[0]
     runs["nodefail"] = sweep = Sweep(runs["whole"].root, "nodefail", "0,1")
-    for seed in (0, 1):
-        wait_for_checkpoint(sweep, seed)
+    pids = {}
+    stoppers = [threading.Thread(target=lambda seed=seed: pids.update({seed: stop_at_checkpoint(sweep, seed)}))
+                for seed in (0, 1)]
+    for thread in stoppers:
+        thread.start()
+    for thread in stoppers:
+        thread.join(timeout=SWEEP_TIMEOUT_S)
+    assert sorted(pids) == [0, 1], "a run of the sweep was not stopped at its first checkpoint"
     jobs = [slurm_id(sweep.record(seed)) for seed in (0, 1)]
     stop = threading.Event()
 
@@ -350,6 +372,8 @@ def test_a_node_that_goes_down_under_running_jobs_requeues_them_and_each_resumes
                     subprocess.run(["scontrol", "release", job], capture_output=True)
 
     subprocess.run(["scontrol", "update", "NodeName=localhost", "State=DOWN", "Reason=rdr-test"], check=True)
+    for pid in pids.values():
+        continue_when_signalled(pid)
     deadline = time.monotonic() + 60
     while any(subprocess.run(["squeue", "-h", "-j", job, "-o", "%T"], capture_output=True, text=True).stdout.strip()
               == "RUNNING" for job in jobs) and time.monotonic() < deadline:
