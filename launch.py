@@ -1,4 +1,4 @@
-"""Entry point of the clone: compose the config from conf/ with Hydra and train (rdr/cli.py; installed, the
+"""Entry point of the clone: compose the config from conf/ with Hydra and train (rdr/commands/launch.py; installed, the
 same is the `rdr-train` command).
 
     python launch.py                                   # DARC + RDR on 2DNav-v1, demo budget
@@ -8,7 +8,7 @@ same is the `rdr-train` command).
 
 from pathlib import Path
 
-from rdr.cli import train  # first: it sets OMP_WAIT_POLICY before torch loads
+from rdr.commands.launch import train  # first: it sets OMP_WAIT_POLICY before torch loads
 
 if __name__ == "__main__":
     train(str(Path(__file__).resolve().parent / "conf"))

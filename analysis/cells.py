@@ -1,9 +1,9 @@
 """Which runs are the same experiment: cells keyed on every stored config value that differs.
 
-A run's identity is result.json's ``identity`` (rdr/identity.py, which owns the rule), flattened to dotted
-keys (``algo.nu``, ``budget.total_steps``) by rdr.identity.flatten. Two runs are the same cell when their
+A run's identity is result.json's ``identity`` (rdr/config/identity.py, which owns the rule), flattened to dotted
+keys (``algo.nu``, ``budget.total_steps``) by rdr.config.identity.flatten. Two runs are the same cell when their
 identities agree apart from the keys in NOT_CELL_KEYS and the runtime-only keys, with an absent key read as
-rdr.identity.ADDED_LATER says. A key absent from some runs and not listed there is a difference (shown as
+rdr.config.identity.ADDED_LATER says. A key absent from some runs and not listed there is a difference (shown as
 ``<absent>``): a new key is never assumed to have the value older runs happened to use.
 """
 
@@ -15,7 +15,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from rdr.identity import absent_means, flatten, is_runtime_key
+from rdr.config.identity import absent_means, flatten, is_runtime_key
 
 NOT_CELL_KEYS = ("seed", "sweep")
 """seed: the replicate a cell averages over; sweep: names the directory, not what the run computes."""
@@ -47,7 +47,7 @@ class HasIdentity(Protocol):
 
 
 def flat_identity(identity: Mapping[str, Any]) -> dict[str, Any]:
-    """A stored identity with dotted keys (rdr.identity.flatten); lists become tuples and mappings (an empty
+    """A stored identity with dotted keys (rdr.config.identity.flatten); lists become tuples and mappings (an empty
     env.kwargs, or one inside a list) JSON text, so every value is hashable."""
     return {key: _hashable(value) for key, value in flatten(identity).items()}
 
@@ -62,7 +62,7 @@ def _hashable(value: Any) -> Any:
 
 def cell_identity(identity: Mapping[str, Any]) -> dict[str, Any]:
     """The flattened identity that decides the cell: NOT_CELL_KEYS and runtime-only keys (which older runs may
-    store) removed, the absent keys filled as rdr.identity.ADDED_LATER says for its algorithm."""
+    store) removed, the absent keys filled as rdr.config.identity.ADDED_LATER says for its algorithm."""
     cell = {k: v for k, v in identity.items() if k not in NOT_CELL_KEYS and not is_runtime_key(k)}
     return {**absent_means(identity.get("algo.name")), **cell}
 

@@ -28,8 +28,8 @@ from analysis import (
 from analysis.cells import MixedCellError, UnknownKeyError
 from analysis.grids import ACTOR_COUNT_FIGURE, CURVE_FIGURES, RDR_BETA, TABLES, GridMismatchError
 from analysis.runs import NoRunsError, RunSet, load_runs
-from rdr import extras
-from rdr.wording import command_name, plural
+from rdr.messages import extras
+from rdr.messages.wording import command_name, plural
 
 AGGREGATE_FIGURES = ("profile", "intervals", "improvement")
 """Figures of any score set: ``figure NAME {1,2,sweep} RUNS...``."""
@@ -359,9 +359,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if missing:
             print(f"error: {missing}", file=sys.stderr)
             return 1
-        from analysis import tune
+        from analysis import tune_report
 
-        return tune.run(args)
+        return tune_report.run(args)
     if args.command == "figure" and args.number in AGGREGATE_FIGURES:
         _take_grid(parser, args)
     try:

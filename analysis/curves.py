@@ -23,7 +23,7 @@ from analysis.grids import env_label
 from analysis.layout import figure_legend, new_figure
 from analysis.runs import Run
 from analysis.stats import bootstrap_replicates, percentile_interval
-from rdr.run_record import Status
+from rdr.storage.run_record import Status
 
 REPS = 2000
 SEED = 0

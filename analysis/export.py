@@ -4,8 +4,8 @@ of finished runs replayed into tracking backends.
 A launch skips a completed run, so a logger added to a sweep's command later never sees the runs that had
 finished. This sends them: every completed (or pruned) run under RUNS gets, in each backend the logger
 overrides select (written as launch.py takes them), the rows of train.csv and eval.csv that backend lacks, through
-the sinks a live run uses (rdr/tracking.py): TensorBoard event files in the run directory, the W&B run whose id
-derives from the directory, the MLflow run tagged with it in the sweep's experiment. Running it again sends
+the sinks a live run uses (rdr/recording/tracking.py): TensorBoard event files in the run directory, the W&B run whose
+id derives from the directory, the MLflow run tagged with it in the sweep's experiment. Running it again sends
 nothing. Unfinished runs are left out: they resume, with the logger on their command, and it tracks them then.
 """
 
@@ -22,11 +22,11 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from analysis.runs import RunSet
-from rdr import tracking
-from rdr.config import Config, LoggerConfig
-from rdr.records import RESULT, read_json
-from rdr.run_record import ENDED, Status
-from rdr.wording import plural
+from rdr.config.schema import Config, LoggerConfig
+from rdr.messages.wording import plural
+from rdr.recording import tracking
+from rdr.storage.records import RESULT, read_json
+from rdr.storage.run_record import ENDED, Status
 
 OVERRIDE_PREFIXES = ("logger=", "logger.", "+logger")
 

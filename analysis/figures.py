@@ -29,7 +29,7 @@ from analysis.grids import (
 from analysis.layout import fit_text, new_figure
 from analysis.runs import Run, check_paper_cells, eval_frame
 from analysis.stats import DDOF, summarize
-from rdr.run_record import Status
+from rdr.storage.run_record import Status
 
 DIVERSITY_METRICS = ("phi_cosine", "action_distance", "dead_frac", "unit_overlap")
 MECHANISM_LABELS = {"phi_cosine": "phi cosine", "dead_frac": "dead units (phi)"}

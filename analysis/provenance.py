@@ -1,8 +1,8 @@
 """What a set of runs was run with and what it cost: code, packages, machines, and CPU-hours spent and estimated.
 
-Read from each run's result.json (rdr/records.py writes its provenance, rdr/attempts.py every attempt). The
-CPU-hours spent are each attempt's training wall time times the torch threads it ran with; the estimate is what
-the dry run prices the same jobs at from the reference machine's rates (rdr/rates.py), so the two can be
+Read from each run's result.json (rdr/storage/records.py writes its provenance, rdr/storage/attempts.py every attempt).
+The CPU-hours spent are each attempt's training wall time times the torch threads it ran with; the estimate is what
+the dry run prices the same jobs at from the reference machine's rates (rdr/config/rates.py), so the two can be
 compared for a sweep whose own runs would otherwise be the measurement.
 """
 
@@ -13,9 +13,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from analysis.runs import Run
-from rdr.attempts import recorded
-from rdr.rates import reference_rate
-from rdr.records import RESULT, read_record
+from rdr.config.rates import reference_rate
+from rdr.storage.attempts import recorded
+from rdr.storage.records import RESULT, read_record
 
 PAPER_STEPS = 1_000_000
 """The paper's protocol: 1M environment steps per run (Section IV.A)."""

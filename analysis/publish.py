@@ -5,7 +5,7 @@
 Copies the sweep's multirun.yaml (its plan) and, of every completed run whose files pass their digests, what
 the results page and its checks read: result.json, eval.csv, train.csv, trajectories/ and .hydra/. Weights
 (agent.pt) and checkpoints stay behind: result.json still vouches for agent.pt, so the checks of published
-records name the files they skip (rdr.digests.completed_run_problems with ``only``). A file already published
+records name the files they skip (rdr.storage.digests.completed_run_problems with ``only``). A file already published
 is never overwritten: if it differs, the copy stops and names it.
 """
 
@@ -16,9 +16,9 @@ import shutil
 import sys
 from pathlib import Path
 
-from rdr.digests import completed_run_problems
-from rdr.records import RESULT, RunRecordUnreadable, read_record, run_dirs_under
-from rdr.run_record import Status
+from rdr.storage.digests import completed_run_problems
+from rdr.storage.records import RESULT, RunRecordUnreadable, read_record, run_dirs_under
+from rdr.storage.run_record import Status
 
 PUBLISHED = ("result.json", "eval.csv", "train.csv")
 PUBLISHED_DIRS = ("trajectories", ".hydra")

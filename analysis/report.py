@@ -25,7 +25,7 @@ from analysis.provenance import Provenance, provenance
 from analysis.report_cells import ReportCell, build_cells
 from analysis.runs import Run, RunSet
 from analysis.sweep_plan import LAUNCH, JobKey, SweepPlan, plan_of, read_plans, run_overrides
-from rdr.run_record import Status
+from rdr.storage.run_record import Status
 
 README = "README.md"
 

@@ -23,7 +23,7 @@ from analysis.rescoring import rescore_run
 from analysis.runs import Run
 from analysis.stats import Estimate, stratified_bootstrap, summarize, welch_pvalue
 from analysis.tables import ALPHA
-from rdr.run_record import Status
+from rdr.storage.run_record import Status
 
 CELL_KEYS = ("env", "algo", "beta", "n_actors")
 MIN_SEEDS = 3

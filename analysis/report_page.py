@@ -21,8 +21,8 @@ from analysis.report_cells import MIN_SEEDS, ROMAN, ReportCell, significant
 from analysis.rescoring import POLICIES, UNSCORED
 from analysis.stats import summarize
 from analysis.tables import ALPHA
-from rdr.run_record import Status
-from rdr.wording import plural
+from rdr.messages.wording import plural
+from rdr.storage.run_record import Status
 
 REMEDIES = {  # what to do about a run of each status but completed
     Status.RUNNING: "still running, or stopped less than --stale-minutes ago: wait, then rerun its command (it "
@@ -121,7 +121,7 @@ def _what_was_run(report: Report) -> str:
             "training wall time x its torch threads)")
     if prov.estimated_cpu_hours is not None:
         cost += (f"; the dry run prices the steps they trained at {prov.estimated_cpu_hours:.2f} CPU-hours (the "
-                 "reference machine's rates, rdr/rates.py)")
+                 "reference machine's rates, rdr/config/rates.py)")
     lines.append(cost)
     return "\n".join(lines)
 

@@ -2,7 +2,7 @@
 
 Training records, at each evaluation of a multi-actor run, every actor's return acting alone on the rule's
 episodes (``actor{i}_return_mean``) and its value under the critic that judges it on the fixed diversity
-batch (``actor{i}_q``; rdr/actor_eval.py). From these a run is re-scored without retraining, under:
+batch (``actor{i}_q``; rdr/recording/actor_eval.py). From these a run is re-scored without retraining, under:
 
 - ``rule``: the method's evaluation rule, eval.csv's ``return_mean`` (what training reports);
 - ``best_critic``: at each evaluation, the return of the actor with the highest ``actor{i}_q`` (ties: the
@@ -24,8 +24,8 @@ import numpy as np
 import pandas as pd
 
 from analysis.runs import Run, RunSet, recompute_final_return
-from rdr.run_record import Status
-from rdr.wording import plural
+from rdr.messages.wording import plural
+from rdr.storage.run_record import Status
 
 POLICIES = {
     "rule": "the method's evaluation rule",

@@ -21,9 +21,9 @@ import pandas as pd
 
 from analysis.cells import cell_of, check_uniform, flat_identity
 from analysis.grids import CellKey, describe_cell
-from rdr.digests import completed_run_problems
-from rdr.records import RESULT, csv_text, read_record, run_dirs_under, whole_rows
-from rdr.run_record import Status, final_return
+from rdr.storage.digests import completed_run_problems
+from rdr.storage.records import RESULT, csv_text, read_record, run_dirs_under, whole_rows
+from rdr.storage.run_record import Status, final_return
 
 STATUSES = tuple(s.value for s in Status)  # the status table's columns, in the enum's order
 """A run is interrupted if result.json says so (a signal or Ctrl-C stopped it), and also if it still says running
@@ -96,13 +96,13 @@ class RunSet:
 
 
 def recompute_final_return(evals: pd.DataFrame, total_steps: int, final_window: int) -> float:
-    """The final return of eval.csv's rows, as training computed it (rdr.run_record.final_return)."""
+    """The final return of eval.csv's rows, as training computed it (rdr.storage.run_record.final_return)."""
     return final_return(zip(evals["step"], evals["return_mean"]), total_steps, final_window)
 
 
 def find_run_dirs(roots: Sequence[Path]) -> list[Path]:
     """Every directory under ``roots`` (at any depth, roots included) that holds result.json, through symbolic
-    links as training and the sweeper follow them (rdr.records.run_dirs_under)."""
+    links as training and the sweeper follow them (rdr.storage.records.run_dirs_under)."""
     return run_dirs_under(roots)
 
 
@@ -193,8 +193,8 @@ def _final_return(
 
 
 def _read_evals(path: Path, flagged: list[str]) -> pd.DataFrame:
-    """The whole rows of eval.csv (rdr.records.whole_rows): a row torn by a crash, or with a field count other than the
-    header's, is left out and flagged, never read as a point."""
+    """The whole rows of eval.csv (rdr.storage.records.whole_rows): a row torn by a crash, or with a field count other
+    than the header's, is left out and flagged, never read as a point."""
     header, rows, torn = whole_rows(path.read_bytes().decode(errors="replace"))
     if header is None:
         raise ValueError("eval.csv is empty")

@@ -21,7 +21,7 @@ from analysis.grids import TableSpec, env_label
 from analysis.runs import Run, RunSet
 from analysis.tables import build_table
 from rdr.envs.references import optimal_returns
-from rdr.run_record import Status
+from rdr.storage.run_record import Status
 
 NORMALISATIONS = ("minmax", "optimal")
 

@@ -10,8 +10,8 @@ import pandas as pd
 from analysis.cells import Grouping, check_keys, group_runs, label_value
 from analysis.runs import STATUSES, RunSet
 from analysis.stats import DDOF
-from rdr.run_record import Status
-from rdr.wording import number_ranges
+from rdr.messages.wording import number_ranges
+from rdr.storage.run_record import Status
 
 CELL_KEYS = ("algo", "env", "beta", "n_actors")
 
@@ -77,8 +77,8 @@ def failure_lines(runset: RunSet) -> list[str]:
 def checkpoint_lines(runset: RunSet) -> list[str]:
     """For each unfinished run (not running now): its checkpoint files that fail verification, and why. A
     resume falls back to the previous good checkpoint, or refuses if there is none."""
-    from rdr.checkpoint import quick_check  # the training side owns the checkpoint format
-    from rdr.records import RunDirectory
+    from rdr.storage.checkpoint import quick_check  # the training side owns the checkpoint format
+    from rdr.storage.records import RunDirectory
 
     return [f"checkpoint failed verification: {line}" for run in runset.runs
             if run.status in (Status.INTERRUPTED, Status.FAILED, Status.DIVERGED)

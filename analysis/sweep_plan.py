@@ -2,8 +2,8 @@
 
 A run directory exists only once its job has started, so the runs alone cannot say how many seeds a cell was
 meant to have, nor which cells never started. The sweep's multirun.yaml holds the command line and the
-sweeper's params and grids; expanded as the union sweeper expands them (one owner: rdr.sweep_grids), they give every
-planned job's overrides. A run is matched to its job by the overrides in its .hydra/overrides.yaml, compared on
+sweeper's params and grids; expanded as the union sweeper expands them (one owner: rdr.config.sweep_grids), they give
+every planned job's overrides. A run is matched to its job by the overrides in its .hydra/overrides.yaml, compared on
 the keys that vary between the plan's jobs.
 """
 
@@ -16,8 +16,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from rdr.records import run_dirs_under
-from rdr.sweep_grids import union_jobs
+from rdr.config.sweep_grids import union_jobs
+from rdr.storage.records import run_dirs_under
 
 PLAN_FILE = "multirun.yaml"
 LAUNCH = "python launch.py"

@@ -13,8 +13,8 @@ from analysis.paper import published
 from analysis.rescoring import policy_sentence
 from analysis.runs import Run, RunSet, check_paper_cells, runs_by_key
 from analysis.stats import Summary, summarize, welch_pvalue
-from rdr.run_record import Status
-from rdr.wording import plural
+from rdr.messages.wording import plural
+from rdr.storage.run_record import Status
 
 ALPHA = 0.05
 FORMATS = ("markdown", "latex", "csv")

@@ -27,10 +27,10 @@ from analysis.figures import save_figure
 from analysis.grids import env_label, method_label
 from analysis.layout import new_figure
 from analysis.runs import find_run_dirs
-from rdr.digests import FILES_KEY, NotAsWritten, completed_run_problems, read_npz
-from rdr.records import RESULT, read_json
+from rdr.storage.digests import FILES_KEY, NotAsWritten, completed_run_problems, read_npz
+from rdr.storage.records import RESULT, read_json
 
-FORMAT_VERSION = 1  # of rdr/trajectories.py's files
+FORMAT_VERSION = 1  # of rdr/recording/trajectory_log.py's files
 TRAJECTORY_DIR = "trajectories"
 _STEP_FILE = re.compile(r"step(\d+)\.npz")
 _MARGIN = 0.06  # of the data range, around the drawn area

@@ -1,17 +1,17 @@
-"""What scoring every actor alone costs at an evaluation (rdr/actor_eval.py), next to the rule's evaluation and
-the training between two evaluations, as the actor count grows; or its share of one real run.
+"""What scoring every actor alone costs at an evaluation (rdr/recording/actor_eval.py), next to the rule's evaluation
+and the training between two evaluations, as the actor count grows; or its share of one real run.
 
     python benchmarks/actor_eval_cost.py --algo darc --actors 2 5 10 25 --threads 1
     python benchmarks/actor_eval_cost.py --run [OVERRIDES...]     # e.g. the demo: no overrides
 
---run trains `python launch.py OVERRIDES` (threads=1, into a temporary directory) through rdr.lifecycle.run and
+--run trains `python launch.py OVERRIDES` (threads=1, into a temporary directory) through rdr.run.lifecycle.run and
 times, inside that process, the per-actor evaluations (ActorScorer.columns), the rule's evaluations
-(rdr.train.evaluate) and the whole run, in wall and process CPU time: the share is measured under the same
+(rdr.loop.train.evaluate) and the whole run, in wall and process CPU time: the share is measured under the same
 load as the rest of the run, which two runs one after the other on a shared machine are not.
 
 For each actor count N: an untrained agent, whose episodes all run to the horizon (the costliest evaluation, as
-early in a run); one rule evaluation (rdr.train.evaluate) and one per-actor evaluation
-(rdr.actor_eval.evaluate_actors) of --episodes episodes each, interleaved over --rounds (A B A B ...); and the
+early in a run); one rule evaluation (rdr.loop.train.evaluate) and one per-actor evaluation
+(rdr.recording.actor_eval.evaluate_actors) of --episodes episodes each, interleaved over --rounds (A B A B ...); and the
 training of one evaluation interval, eval_every env steps each with one agent update, estimated from --updates
 timed updates on a buffer of random transitions (methods that update at every env step: CMAES and CEPG train
 at generation ends, so for them only the evaluation columns mean something). Reported: seconds of each
@@ -35,13 +35,14 @@ import numpy as np
 import torch
 
 from benchmarks.common import compose
-from rdr import lifecycle, train
-from rdr.actor_eval import ActorScorer, evaluate_actors
 from rdr.algos import agent_class
-from rdr.buffer import ReplayBuffer
-from rdr.build import env_spec
 from rdr.envs import make_env
-from rdr.train import evaluate
+from rdr.loop import train
+from rdr.loop.train import evaluate
+from rdr.recording.actor_eval import ActorScorer, evaluate_actors
+from rdr.run import lifecycle
+from rdr.setup.build import env_spec
+from rdr.storage.buffer import ReplayBuffer
 
 
 def seconds(fn) -> float:

@@ -1,8 +1,8 @@
 """The training-loop rate of every algorithm, as a ratio to the measured method it was priced as before.
 
-rdr/rates.py holds reference env-steps/s measured on a quiet machine for TD3, DARC, CCEP and CMAES
+rdr/config/rates.py holds reference env-steps/s measured on a quiet machine for TD3, DARC, CCEP and CMAES
 (docs/performance.md); the other methods were priced as the one with the same update shape (CAL as DARC).
-This runs each method's loop (rdr.train.Trainer on HalfCheetah-v5 after learning starts, as
+This runs each method's loop (rdr.loop.train.Trainer on HalfCheetah-v5 after learning starts, as
 benchmarks/throughput.py's loop section) side by side with its base, round after round, and reports the
 per-round ratio of env steps per CPU-second (on a loaded machine the CPU time measures the code, not the
 scheduler; exact for one thread). rates.py's reference rate of a method is its base's measured rate times

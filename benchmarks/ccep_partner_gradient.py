@@ -17,7 +17,7 @@ import torch
 
 from rdr.algos.ccep import CCEP, CCEPConfig
 from rdr.envs import make_env
-from rdr.train import env_spec
+from rdr.loop.train import env_spec
 
 
 def gradient(spec, obs: torch.Tensor, actors: int, literal: bool, seed: int) -> torch.Tensor:

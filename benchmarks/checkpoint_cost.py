@@ -2,7 +2,7 @@
 
     python benchmarks/checkpoint_cost.py [--capacity 1000000] [--new 50000] [--dir /tmp/ckpt]
 
-Goes through the loop's own path (rdr.checkpoint.write, find, ReplayBuffer.load): hashed, fsynced chunks,
+Goes through the loop's own path (rdr.storage.checkpoint.write, find, ReplayBuffer.load): hashed, fsynced chunks,
 the previous checkpoint kept. Prints the time and disk of the first checkpoint (every chunk), of a later
 one after `--new` more transitions (only the changed chunks, plus the previous checkpoint's copies of
 them), of verifying it as a resume does (every chunk's SHA-256) and of loading it back.
@@ -17,9 +17,9 @@ from pathlib import Path
 
 import torch
 
-from rdr import checkpoint
-from rdr.buffer import CHUNK, ReplayBuffer
-from rdr.records import RunDirectory
+from rdr.storage import checkpoint
+from rdr.storage.buffer import CHUNK, ReplayBuffer
+from rdr.storage.records import RunDirectory
 
 HUMANOID_OBS, HUMANOID_ACT = 348, 17
 

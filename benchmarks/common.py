@@ -181,9 +181,9 @@ def compose(*overrides: str):
     from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf
 
-    import rdr.hydra_config
+    import rdr.commands.hydra_config
 
-    rdr.hydra_config.register()
+    rdr.commands.hydra_config.register()
     GlobalHydra.instance().clear()
     with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = hydra_compose("config", overrides=list(overrides))
@@ -191,17 +191,17 @@ def compose(*overrides: str):
 
 
 class ProjectLoop:
-    """rdr.train.Trainer on a composed config, advanced in chunks of env steps (no evaluation, no checkpoint).
+    """rdr.loop.train.Trainer on a composed config, advanced in chunks of env steps (no evaluation, no checkpoint).
 
     Each `advance(k)` raises budget.total_steps by k and calls Trainer.train(), the loop every run uses:
     act, env step, buffer add, agent.update after start_steps, the every-log_every-updates train.csv row."""
 
     def __init__(self, overrides: Sequence[str], total_steps: int, start_steps: int, root: Path,
                  lever: Callable[[object], None] | None = None) -> None:
-        from rdr.config import actor_count
-        from rdr.lifecycle import seed_everything
-        from rdr.records import RunDirectory
-        from rdr.train import Trainer
+        from rdr.config.schema import actor_count
+        from rdr.loop.train import Trainer
+        from rdr.run.lifecycle import seed_everything
+        from rdr.storage.records import RunDirectory
 
         cfg = compose(*overrides, "budget=smoke", f"budget.total_steps={total_steps}",
                       f"budget.start_steps={start_steps}", f"budget.eval_every={HUGE}",
@@ -260,7 +260,7 @@ class SB3Loop:
 
 def random_buffer(obs_dim: int, act_dim: int, size: int):
     """A full ReplayBuffer of random transitions (update-only measurements)."""
-    from rdr.buffer import ReplayBuffer
+    from rdr.storage.buffer import ReplayBuffer
 
     buf = ReplayBuffer(obs_dim, act_dim, size, torch.device("cpu"))
     gen = torch.Generator().manual_seed(0)

@@ -31,7 +31,7 @@ OBS, ACT = 17, 6
 
 
 def buffer(size: int, device: torch.device):
-    from rdr.buffer import ReplayBuffer
+    from rdr.storage.buffer import ReplayBuffer
 
     buf = ReplayBuffer(OBS, ACT, size, device)
     for value in buf.data.values():
@@ -47,7 +47,7 @@ def agent(name: str, n: int, beta: float, device: torch.device, compiled: bool =
     spec = EnvSpec(OBS, ACT, np.ones(ACT, np.float32))
     if name == "pairs":
         from benchmarks.levers import IndependentPairs
-        from rdr.config import AlgoConfig
+        from rdr.config.schema import AlgoConfig
 
         a = IndependentPairs(spec, AlgoConfig(name="pairs", policy_freq=1), n, 0.0, device, 0)
     else:

@@ -11,7 +11,7 @@ On the device (default cuda), into fresh directories below --root:
                bit (timing columns aside)
   repeat       the DARC config again in a fresh directory: the same files
   cross_device the stopped DARC run continued with device=cpu is refused (CPU and CUDA streams differ); its
-               CUDA checkpoint.pt and a completed run's agent.pt load on the CPU with rdr.runs.load_agent
+               CUDA checkpoint.pt and a completed run's agent.pt load on the CPU with rdr.setup.loading.load_agent
   host_syncs   synchronising CUDA calls (torch.cuda.set_sync_debug_mode) in buffer.add, update() and act() of
                every algorithm, after warm-up (counted as null in a CPU dry run)
   timings      benchmarks/gpu_check.py: update times at N = 1 and N = 25, peak memory
@@ -84,23 +84,23 @@ def same_logs(a: Path, b: Path) -> dict:
 
 def train(cfg, directory: Path, stop_at: int | None = None) -> dict:
     """Run (or resume) into `directory`; with stop_at, stop right after the checkpoint at that step."""
-    import rdr.lifecycle
-    import rdr.train
+    import rdr.loop.train
+    import rdr.run.lifecycle
 
-    original = rdr.train.Trainer.save_checkpoint
+    original = rdr.loop.train.Trainer.save_checkpoint
 
     def save_then_stop(self) -> None:
         original(self)
         if self.progress.step == stop_at:
             raise _Stop
 
-    rdr.train.Trainer.save_checkpoint = save_then_stop
+    rdr.loop.train.Trainer.save_checkpoint = save_then_stop
     try:
-        rdr.lifecycle.run(cfg, directory)
+        rdr.run.lifecycle.run(cfg, directory)
     except _Stop:
         pass
     finally:
-        rdr.train.Trainer.save_checkpoint = original
+        rdr.loop.train.Trainer.save_checkpoint = original
     return json.loads((directory / "result.json").read_text())
 
 
@@ -144,9 +144,9 @@ def section_repeat(make, root: Path) -> dict:
 
 
 def section_cross_device(make_on, device: torch.device, root: Path) -> dict:
-    from rdr.build import make_run_env
-    from rdr.identity import RunDirectoryConflict
-    from rdr.runs import load_agent
+    from rdr.config.identity import RunDirectoryConflict
+    from rdr.setup.build import make_run_env
+    from rdr.setup.loading import load_agent
 
     out: dict = {}
     stopped = root / "stopped" / "darc"
@@ -200,7 +200,7 @@ def count_syncs(fn: Callable[[], object], times: int) -> int | None:
 def host_syncs(name: str, device: torch.device, small: bool) -> dict:
     """Syncs of one algorithm's buffer.add, update() and act(), on a 10k buffer after warm-up updates."""
     from rdr.algos import REGISTRY, EnvSpec
-    from rdr.buffer import ReplayBuffer
+    from rdr.storage.buffer import ReplayBuffer
 
     obs_dim, act_dim, rng = 17, 6, np.random.default_rng(0)
     cls = REGISTRY[name]
@@ -254,10 +254,10 @@ def main(argv: list[str] | None = None) -> int:
     if device.type == "cuda" and not torch.cuda.is_available():
         print(json.dumps({"cuda": False, "message": NO_CUDA}))
         return 0
-    import rdr.hydra_config
+    import rdr.commands.hydra_config
     from rdr.algos import REGISTRY
 
-    rdr.hydra_config.register()
+    rdr.commands.hydra_config.register()
     algos = args.algos or list(REGISTRY)
     root = args.root or Path(tempfile.mkdtemp(prefix="rdr-gpu-smoke-"))
     cuda, small = device.type == "cuda", device.type != "cuda"  # small nets keep the CPU dry run quick

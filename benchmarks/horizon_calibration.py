@@ -6,7 +6,7 @@ H = 100, then roll each trained policy out once more at both horizons.
 
 `train` runs, through launch.py, the commands docs/calibration.md lists, skipping those already completed (a rerun
 resumes); `probe` prints, per run and horizon, the deterministic evaluation policy's return, episode length,
-whether it ended terminal and its final distance to the goal (rdr.runs.load_agent, rdr.envs.make_env).
+whether it ended terminal and its final distance to the goal (rdr.setup.loading.load_agent, rdr.envs.make_env).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from rdr.envs import agent_position, make_env
-from rdr.records import run_dirs_under
-from rdr.runs import load_agent
+from rdr.setup.loading import load_agent
+from rdr.storage.records import run_dirs_under
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = "calib"

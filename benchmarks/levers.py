@@ -14,8 +14,8 @@ import torch
 from torch import Tensor, nn
 
 from rdr.algos.base import ActorCritic
-from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig
+from rdr.config.schema import AlgoConfig
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 
 def _replace_adam(agent: ActorCritic, **options) -> None:
@@ -26,7 +26,7 @@ def _replace_adam(agent: ActorCritic, **options) -> None:
 
 
 def forloop_adam(agent: ActorCritic) -> None:
-    """torch.optim.Adam's CPU default (a Python loop over parameters), which rdr.nets.adam replaced."""
+    """torch.optim.Adam's CPU default (a Python loop over parameters), which rdr.learning.nets.adam replaced."""
     _replace_adam(agent, foreach=False, fused=False)
 
 

@@ -1,4 +1,4 @@
-"""What SER-DA's selective replay (rdr/selective.py) costs per 1000 env steps, next to the training it serves.
+"""What SER-DA's selective replay (rdr/algos/selective.py) costs per 1000 env steps, next to the training it serves.
 
     python benchmarks/selective_cost.py --size 1000000 --obs-dim 17 --act-dim 6 --device cpu
 
@@ -21,8 +21,8 @@ import torch
 
 from rdr.algos.base import EnvSpec
 from rdr.algos.darc import DARC, DARCConfig
-from rdr.buffer import ReplayBuffer
-from rdr.selective import SelectiveSampler, SelectiveSettings
+from rdr.algos.selective import SelectiveSampler, SelectiveSettings
+from rdr.storage.buffer import ReplayBuffer
 
 
 def seconds(fn: Callable[[], object], repeat: int, device: torch.device) -> float:

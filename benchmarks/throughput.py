@@ -9,7 +9,7 @@ Sections (--sections, comma-separated; default: all but `env` in --quick, all ot
 
   matmul   plain GEMM GFLOP/s at the update's shapes (mm 256x256x256, bmm of N such): the roofline
   loop     env-steps/s after learning starts, on HalfCheetah-v5, interleaved round by round:
-           the project's TD3 (rdr.train.Trainer on a composed config), SB3's TD3 (matched hyperparameters),
+           the project's TD3 (rdr.loop.train.Trainer on a composed config), SB3's TD3 (matched hyperparameters),
            DARC + RDR (2 actors), CCEP (5 actors), CMAES (10 actors), TD3 with compile=true (--compile)
   scaling  N = 1, 2, 5, 10, 25 actor-critic pairs: the batched ensemble against a loop of nn.Modules
   levers   one agent update per variant, interleaved: the code as is (fused Adam) against for-loop and
@@ -139,7 +139,7 @@ def loop_costs() -> dict[str, dict]:
     matmul FLOPs, and the CPU time of the same matmuls replayed as plain kernel calls (the matmul floor)."""
     from benchmarks.common import compose
     from rdr.algos import EnvSpec, agent_class
-    from rdr.lifecycle import to_config
+    from rdr.run.lifecycle import to_config
 
     buf = random_buffer(OBS, ACT, 4096)
     spec = EnvSpec(OBS, ACT, np.ones(ACT, np.float32))
@@ -215,7 +215,7 @@ def section_loop(args, root: Path) -> dict:
 def section_scaling(args) -> dict:
     from benchmarks.levers import IndependentPairs, LoopPairs
     from rdr.algos import EnvSpec
-    from rdr.config import AlgoConfig
+    from rdr.config.schema import AlgoConfig
 
     spec = EnvSpec(OBS, ACT, np.ones(ACT, np.float32))
     cfg = AlgoConfig(name="pairs", policy_freq=1)
@@ -266,7 +266,7 @@ def make_agent(name: str, n: int, beta: float, lever: str | None):
     from benchmarks.common import compose
     from benchmarks.levers import LEVERS
     from rdr.algos import EnvSpec, agent_class
-    from rdr.lifecycle import to_config
+    from rdr.run.lifecycle import to_config
 
     cfg = to_config(compose(f"algo={name}", "env=halfcheetah"))
     torch.manual_seed(0)
@@ -387,7 +387,7 @@ def child(spec: str, threads: int, updates: int) -> None:
     if spec.startswith("pairs"):
         from benchmarks.levers import IndependentPairs
         from rdr.algos import EnvSpec
-        from rdr.config import AlgoConfig
+        from rdr.config.schema import AlgoConfig
 
         n = int(spec[5:])
         agent = IndependentPairs(EnvSpec(OBS, ACT, np.ones(ACT, np.float32)), AlgoConfig(name="pairs", policy_freq=1),

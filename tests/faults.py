@@ -31,7 +31,7 @@ import torch
 from helpers import ROOT, assert_states_equal, compose_config
 from hydra.errors import CompactHydraException
 
-import rdr.lifecycle as lifecycle
+import rdr.run.lifecycle as lifecycle
 from analysis.runs import load_runs
 
 # 120 steps of TD3 on 2DNav-v1 with checkpoints at steps 40 and 80: a second or two in-process.
@@ -245,8 +245,8 @@ KILLER = """
 import os, signal, sys
 sys.path.insert(0, {tests!r})
 from helpers import compose_config
-import rdr.lifecycle as lifecycle
-import rdr.records as records
+import rdr.run.lifecycle as lifecycle
+import rdr.storage.records as records
 calls = [0]
 real_write, real_append = records.write_durably, records.CsvLog.write
 def due():
@@ -307,7 +307,7 @@ class Outcome:
 
 def leftovers(path: Path) -> list[str]:
     """Temporary files, and replay chunks that no checkpoint names: what a failed save must not leave behind."""
-    from rdr import checkpoint
+    from rdr.storage import checkpoint
 
     named: set[str] = set()
     for name in ("checkpoint.pt", "checkpoint.prev.pt", "checkpoint.rejected.pt"):
@@ -344,9 +344,9 @@ def loaders_refuse(path: Path) -> bool:
     """Whether the loaders of what the analysis does not read, agent.pt (rdr-render) and the trajectory files,
     refuse the damaged one with a message naming it."""
     from analysis.trajectories import load_run
-    from rdr.digests import NotAsWritten
-    from rdr.runs import load_agent
-    from rdr.safeload import Unreadable
+    from rdr.setup.loading import load_agent
+    from rdr.storage.digests import NotAsWritten
+    from rdr.storage.safeload import Unreadable
 
     for load in (load_agent, load_run):
         try:
@@ -425,7 +425,7 @@ def signal_fault(kind: str, rng: random.Random, path: Path, runs: Runs) -> Outco
     if code == 128 + signal.SIGTERM and status not in ("interrupted", "completed"):
         return Outcome(kind, what, "failure", f"stopped by SIGTERM, but result.json says {status}")
     if kind == "stale_lock":
-        from rdr import plan
+        from rdr.commands import plan
 
         if plan.is_busy(path):
             return Outcome(kind, what, "failure", "the lock of the killed process still holds")
@@ -473,8 +473,8 @@ def readers_crash(path: Path, runs: Runs) -> str | None:
     from hydra.errors import CompactHydraException
 
     from analysis.cli import main as analysis_main
-    from rdr import plan
-    from rdr.records import RunDirectory
+    from rdr.commands import plan
+    from rdr.storage.records import RunDirectory
 
     identity = json.loads((runs.whole / "result.json").read_text())["identity"]
     try:

@@ -18,12 +18,12 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-import rdr.hydra_config
+import rdr.commands.hydra_config
 from rdr.algos import Agent, EnvSpec, agent_class
-from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig, Config
-from rdr.nets import EnsembleMLP
-from rdr.validation import ConfigError, validate
+from rdr.config.schema import AlgoConfig, Config
+from rdr.learning.nets import EnsembleMLP
+from rdr.setup.validation import ConfigError, validate
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 try:
     import tomllib
@@ -33,7 +33,7 @@ except ModuleNotFoundError:  # Python 3.10: the same parser as tomli (the test e
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
-rdr.hydra_config.register()
+rdr.commands.hydra_config.register()
 
 # A run small enough for unit tests of the loop: 300 steps, short episodes, small networks; on the CPU, so the
 # tests' exact values and files are the same on a GPU machine (the CUDA path: test_devices, gpu_smoke.py).
@@ -156,7 +156,7 @@ def roundtrip(state: dict) -> dict:
 
 
 def drive(agent, env, buffer: ReplayBuffer, steps: int, start_steps: int = 0) -> list[np.ndarray]:
-    """The loop's call order (rdr/train.py): act, step, store, update past start_steps, episode end.
+    """The loop's call order (rdr/loop/train.py): act, step, store, update past start_steps, episode end.
     Starts from a reset; returns the actions taken."""
     obs, _ = env.reset()
     actions, ret = [], 0.0

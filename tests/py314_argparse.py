@@ -1,4 +1,4 @@
-"""Python 3.14's argparse help check, reproduced on older Pythons, for testing rdr/hydra_compat.py here.
+"""Python 3.14's argparse help check, reproduced on older Pythons, for testing rdr/commands/hydra_compat.py here.
 
 From 3.14, `add_argument` checks the new action's help before adding it (`ArgumentParser._check_help`): the
 formatter looks for '%' in the help string and expands it, and any ValueError, TypeError or KeyError

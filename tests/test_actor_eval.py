@@ -1,4 +1,4 @@
-"""Every actor scored alone (rdr/actor_eval.py), the evaluation rules, the critics' per-actor values, the unit
+"""Every actor scored alone (rdr/recording/actor_eval.py), the evaluation rules, the critics' per-actor values, the unit
 overlap, CCEP's partner gradient, TEEN's log N offset, and re-scoring a run in the analysis (analysis/rescoring.py).
 """
 
@@ -18,21 +18,21 @@ import torch
 from helpers import NAV_SPEC, TINY, compose_config, make, q_value
 from synthetic_runs import STEPS, write_run
 
-import rdr.lifecycle as lifecycle
-import rdr.train as train
+import rdr.loop.train as train
+import rdr.run.lifecycle as lifecycle
 from analysis.cells import cell_identity, flat_identity
 from analysis.cli import main
 from analysis.figures import mechanism_curves
 from analysis.rescoring import UNSCORED, rescore
 from analysis.runs import load_runs
-from rdr.actor_eval import evaluate_actors
 from rdr.algos import agent_class
 from rdr.algos.teen import TEEN
-from rdr.build import env_spec, make_run_env
+from rdr.config.identity import ADDED_LATER, identity_of
 from rdr.envs import make_env
-from rdr.identity import ADDED_LATER, identity_of
-from rdr.regularizer import distinguishability, unit_metrics
-from rdr.runs import load_agent
+from rdr.learning.regularizer import distinguishability, unit_metrics
+from rdr.recording.actor_eval import evaluate_actors
+from rdr.setup.build import env_spec, make_run_env
+from rdr.setup.loading import load_agent
 
 LEGACY = Path(__file__).resolve().parent / "data" / "legacy_runs"
 TIMING = ["wall_time_s", "env_steps_per_s"]

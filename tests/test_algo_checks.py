@@ -1,5 +1,5 @@
 """Every key of every algorithm's config is checked before any directory exists, in one place: the `checks` hook
-of its config class, which rdr.validation.validate calls (bool keys: the schema's type, when a launch composes the
+of its config class, which rdr.setup.validation.validate calls (bool keys: the schema's type, when a launch composes the
 config: checked here by composing it).
 
 A key added to a config later makes `test_every_key_of_every_algorithm_refuses_a_bad_value` fail until it has a

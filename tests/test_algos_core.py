@@ -11,9 +11,9 @@ from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 import rdr.algos.base as base
 from rdr.algos import REGISTRY, EnvSpec
-from rdr.buffer import Batch, ReplayBuffer
 from rdr.envs import make_env
-from rdr.nets import GaussianActorEnsemble
+from rdr.learning.nets import GaussianActorEnsemble
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 MAX_A = torch.as_tensor(SPEC.max_action)
 make = functools.partial(make, hidden=[5], gamma=0.9)  # the hand computations' networks
@@ -319,7 +319,7 @@ def all_subclasses(cls: type) -> list[type]:
 
 def test_the_base_builds_every_agent_and_checks_no_config():
     """One construction contract: Agent.__init__ is the only constructor (a base adds its parts in `build`, a
-    method its own in `setup`), and no config class checks its values when it is made: rdr.validation does,
+    method its own in `setup`), and no config class checks its values when it is made: rdr.setup.validation does,
     through each config's `checks` hook, before any directory exists (tests/test_algo_checks.py)."""
     agents = all_subclasses(base.Agent)
     assert {"ActorCritic", "CEMRL", "GradientLearner", "SERDA", "TEEN"} <= {cls.__name__ for cls in agents}

@@ -37,15 +37,15 @@ from helpers import (
 from omegaconf import OmegaConf
 
 import rdr.algos.base
-import rdr.lifecycle
+import rdr.run.lifecycle
 from rdr.algos import agent_class
 from rdr.algos.cal import CALReference
 from rdr.algos.darc import DARC
 from rdr.algos.gd3 import ACTIVATIONS, GD3, GD3Config, activated_mean
+from rdr.algos.selective import SelectiveSampler, SelectiveSettings, histogram, js_divergence
 from rdr.algos.serda import SERDA, SERDAConfig, base_config
 from rdr.algos.tddr import TDDR
-from rdr.buffer import Batch, ReplayBuffer
-from rdr.selective import SelectiveSampler, SelectiveSettings, histogram, js_divergence
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX = torch.as_tensor(SPEC.max_action)
@@ -523,7 +523,7 @@ def test_sampling_weights_follow_cluster_size_and_js():
 
 
 def test_windowed_draws_follow_the_exact_probabilities(monkeypatch):
-    monkeypatch.setattr("rdr.selective.WINDOW", 16)  # so that a 128-slot ring has a cached tail
+    monkeypatch.setattr("rdr.algos.selective.WINDOW", 16)  # so that a 128-slot ring has a cached tail
     torch.manual_seed(0)
     buffer, _ = blobs()  # 120 of 128 slots filled
     sampler = SelectiveSampler(settings(), 2, MAX, CPU)
@@ -545,7 +545,7 @@ def test_windowed_draws_follow_the_exact_probabilities(monkeypatch):
 
 
 def test_sampler_schedule_and_state_roundtrip(monkeypatch):
-    monkeypatch.setattr("rdr.selective.WINDOW", 16)
+    monkeypatch.setattr("rdr.algos.selective.WINDOW", 16)
     torch.manual_seed(0)
     buffer, _ = blobs()
     sampler = SelectiveSampler(settings(refit_every=130, js_every=3), 2, MAX, CPU)
@@ -659,6 +659,6 @@ LEARNING = ["budget.total_steps=6000", "budget.start_steps=1000", "budget.eval_e
                                        ["algo=cal"]], ids=lambda o: o[0])
 def test_learns_2dnav_v1(tmp_path, overrides):
     cfg = composed(*overrides, "env=nav2d_v1", f"run_root={tmp_path}", "progress=false", *LEARNING)
-    final = rdr.lifecycle.run(cfg, tmp_path / "run")
+    final = rdr.run.lifecycle.run(cfg, tmp_path / "run")
     print(f"{overrides}: final return {final:.1f}")
     assert final > -500  # an untrained actor scores about -2000 over its 1000 steps (uniform random: -1246)

@@ -1,7 +1,7 @@
 """CCEP and TEEN: targets, losses and gradients by hand, acting, RDR gating, state, config, runs.
 
 The by-hand side runs each network member as explicit matmuls on its weights (tests/helpers.py), so it
-shares no code path with rdr.nets or the algorithms; gradients by hand are autograd through that side.
+shares no code path with rdr.learning.nets or the algorithms; gradients by hand are autograd through that side.
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ import rdr.algos.base
 from rdr.algos import agent_class
 from rdr.algos.ccep import CCEP, CCEPConfig
 from rdr.algos.teen import TEEN, TEENConfig
-from rdr.buffer import Batch, ReplayBuffer
 from rdr.envs import make_env
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 MAX_A, GAMMA = float(NAV_SPEC.max_action[0]), 0.99
 

@@ -36,13 +36,13 @@ from omegaconf import OmegaConf
 import rdr.algos.evolutionary as evolutionary
 from rdr.algos import agent_class
 from rdr.algos.evolutionary import CEMRL, CEPG, CMAES, CEPGConfig, CMAESConfig, load_vectors, parameter_vectors
-from rdr.buffer import Batch, ReplayBuffer
 from rdr.envs import make_env
-from rdr.nets import ActorEnsemble
-from rdr.population import SepCEM, SepCMAES
-from rdr.records import RunDirectory
-from rdr.train import Trainer
-from rdr.validation import validate
+from rdr.learning.nets import ActorEnsemble
+from rdr.learning.population import SepCEM, SepCMAES
+from rdr.loop.train import Trainer
+from rdr.setup.validation import validate
+from rdr.storage.buffer import Batch, ReplayBuffer
+from rdr.storage.records import RunDirectory
 
 MAX_A, GAMMA = float(NAV_SPEC.max_action[0]), 0.99
 AGENTS = {"cmaes": (CMAES, CMAESConfig), "cepg": (CEPG, CEPGConfig)}

@@ -94,7 +94,7 @@ def test_every_figure_fits_its_canvas(tmp_path, many):
 
 def test_the_tune_report_figure_fits_too(tmp_path):
     optuna = pytest.importorskip("optuna")
-    from analysis.tune import history_figure
+    from analysis.tune_report import history_figure
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(direction="maximize", sampler=optuna.samplers.RandomSampler(seed=0))

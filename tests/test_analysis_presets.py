@@ -53,9 +53,9 @@ def test_preset_grid_is_the_analysis_grid(name):
 def test_preset_composes_with_the_paper_budget(name):
     from hydra import compose, initialize_config_dir
 
-    import rdr.hydra_config
+    import rdr.commands.hydra_config
 
-    rdr.hydra_config.register()
+    rdr.commands.hydra_config.register()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=[f"experiment={name}", "budget=short"], return_hydra_config=True)
         assert (cfg.sweep, cfg.budget.name) == (name, "short")

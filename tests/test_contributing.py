@@ -11,9 +11,9 @@ from omegaconf import OmegaConf
 import rdr.envs  # noqa: F401 - registers the navigation tasks with gymnasium
 from analysis.grids import ALGO_LABELS, ENV_LABELS, PAPER_N_ACTORS, TABLES
 from analysis.paper import published_frame
-from rdr import rates
 from rdr.algos import REGISTRY
-from rdr.trajectories import PERTURBATIONS
+from rdr.config import rates
+from rdr.recording.trajectory_log import PERTURBATIONS
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -31,10 +31,16 @@ def _mentioned(name: str, docs: tuple[str, ...]) -> bool:
 
 def test_contributing_names_every_piece_checked_here():
     text = (ROOT / "CONTRIBUTING.md").read_text()
-    for piece in ("rdr/algos/", "conf/algo/", "rdr/rates.py", "analysis/grids.py", "rdr/envs/", "conf/env/",
-                  "rdr/trajectories.py", "docs/tasks.md", "conf/experiment/", "published_results.csv",
-                  "conf/launcher/", "rdr/plan.py", "docs/fidelity.md", "tests/test_contributing.py"):
+    for piece in ("rdr/algos/", "conf/algo/", "rdr/config/rates.py", "analysis/grids.py", "rdr/envs/", "conf/env/",
+                  "rdr/recording/trajectory_log.py", "docs/tasks.md", "conf/experiment/", "published_results.csv",
+                  "conf/launcher/", "rdr/commands/plan.py", "docs/fidelity.md", "tests/test_contributing.py"):
         assert piece in text, f"CONTRIBUTING.md does not name {piece}"
+
+
+def test_where_things_live_names_every_sub_package_of_rdr():
+    text = (ROOT / "CONTRIBUTING.md").read_text().split("## Where things live", 1)[-1].split("\n## ", 1)[0]
+    for package in sorted(p.parent.name for p in (ROOT / "rdr").glob("*/__init__.py")):
+        assert f"`rdr/{package}/`" in text, f"CONTRIBUTING.md's 'Where things live' does not name rdr/{package}/"
 
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
@@ -43,8 +49,8 @@ def test_every_algorithm_has_its_pieces(name):
     assert name in _options("algo"), f"conf/algo/{name}.yaml is missing: the algo= option of {agent.__name__}"
     actors = agent.config_class().default_actors
     assert rates.reference_rate(name, actors, 1) is not None, (
-        f"rdr/rates.py cannot price {name}: add it to MEASURED (measured alone), RELATIVE (measured side by side "
-        "with a measured method, benchmarks/algo_rates.py) or PROXY, so the dry run estimates its cost")
+        f"rdr/config/rates.py cannot price {name}: add it to MEASURED (measured alone), RELATIVE (measured side by "
+        "side with a measured method, benchmarks/algo_rates.py) or PROXY, so the dry run estimates its cost")
     assert name in ALGO_LABELS or name.endswith("_reference"), f"analysis/grids.py ALGO_LABELS lacks {name}: its " \
         "label in tables and figures"
     assert PAPER_N_ACTORS.get(name, actors) == actors, (
@@ -67,7 +73,8 @@ def test_every_task_has_its_pieces(option):
     assert task.name == option, f"conf/env/{option}.yaml sets name={task.name!r}; it must be {option!r}"
     assert task.id in gym.registry, f"{task.id} (conf/env/{option}.yaml) is not registered: rdr/envs/__init__.py"
     assert task.id in PERTURBATIONS, (
-        f"rdr/trajectories.py PERTURBATIONS lacks {task.id}: how its start is perturbed for the trajectory figures")
+        f"rdr/recording/trajectory_log.py PERTURBATIONS lacks {task.id}: how its start is perturbed for the "
+        "trajectory figures")
     assert option in ENV_LABELS or option.endswith("_far"), f"analysis/grids.py ENV_LABELS lacks {option}"
     assert _mentioned(option, ("docs/tasks.md",)), f"docs/tasks.md does not describe {option}"
 
@@ -84,13 +91,13 @@ def test_every_table_has_its_pieces(number):
 def test_every_launcher_is_priced_by_the_dry_run(option):
     from hydra import compose, initialize_config_dir
 
-    import rdr.hydra_config
-    from rdr.plan import launcher_parallelism
+    import rdr.commands.hydra_config
+    from rdr.commands.plan import launcher_parallelism
 
-    rdr.hydra_config.register()
+    rdr.commands.hydra_config.register()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=[f"launcher={option}"], return_hydra_config=True)
     name, parallel = launcher_parallelism(cfg.hydra, 100)
     assert name != "basic" and parallel >= 1, (
-        f"rdr/plan.py launcher_parallelism does not know conf/launcher/{option}.yaml's launcher "
+        f"rdr/commands/plan.py launcher_parallelism does not know conf/launcher/{option}.yaml's launcher "
         f"({cfg.hydra.launcher._target_}): the dry run would price its sweep as one job at a time")

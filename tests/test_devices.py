@@ -15,15 +15,15 @@ import torch
 from helpers import CONF, TINY, compose_config
 from hydra import compose, initialize_config_dir
 
-import rdr.devices as devices
-import rdr.lifecycle as lifecycle
+import rdr.run.lifecycle as lifecycle
+import rdr.setup.devices as devices
 from benchmarks import gpu_smoke
-from rdr import checkpoint
-from rdr.buffer import ReplayBuffer
-from rdr.config import Config
-from rdr.identity import RunDirectoryConflict, identity_of
-from rdr.selective import memberships, minibatch_kmeans
-from rdr.validation import ConfigError, resolve_device
+from rdr.algos.selective import memberships, minibatch_kmeans
+from rdr.config.identity import RunDirectoryConflict, identity_of
+from rdr.config.schema import Config
+from rdr.setup.validation import ConfigError, resolve_device
+from rdr.storage import checkpoint
+from rdr.storage.buffer import ReplayBuffer
 
 CUDA = torch.device("cuda")
 

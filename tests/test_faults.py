@@ -42,12 +42,13 @@ from hydra.core.hydra_config import HydraConfig
 from analysis.cli import main as analysis_main
 from analysis.runs import load_runs
 from analysis.trajectories import load_run
-from rdr import checkpoint, plan
-from rdr.digests import NotAsWritten
-from rdr.records import RunDirectory, run_dirs_under
-from rdr.runs import load_agent
-from rdr.safeload import Unreadable, load_tensors
-from rdr.validation import ConfigError, validate
+from rdr.commands import plan
+from rdr.setup.loading import load_agent
+from rdr.setup.validation import ConfigError, validate
+from rdr.storage import checkpoint
+from rdr.storage.digests import NotAsWritten
+from rdr.storage.records import RunDirectory, run_dirs_under
+from rdr.storage.safeload import Unreadable, load_tensors
 
 pytestmark = pytest.mark.xdist_group("faults")
 
@@ -224,7 +225,7 @@ def test_task_kwargs_outside_the_tasks_box_are_refused_before_anything_exists(tm
 
 def test_a_restore_that_fails_after_verification_is_a_refusal(runs, tmp_path, monkeypatch):
     """Point 10: a code change that alters shapes under the same identity is refused naming both checkpoints."""
-    import rdr.lifecycle as lifecycle
+    import rdr.run.lifecycle as lifecycle
 
     run = copy_of(runs.killed, tmp_path)
     real = lifecycle._build
@@ -393,7 +394,7 @@ def test_a_changed_digest_in_a_completed_record_blames_the_record_not_the_file(r
 def test_a_tracker_that_cannot_open_its_files_on_a_full_disk_is_the_storage_message(runs, tmp_path, monkeypatch):
     """Found by the soak: ENOSPC while TensorBoard opened its event file failed the run with the tracker's own
     error; a tracker that could not start because of the storage is the storage message."""
-    from rdr import tracking
+    from rdr.recording import tracking
 
     def full(self, *args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), "events.out.tfevents")

@@ -14,7 +14,8 @@ from helpers import PYPROJECT, ROOT
 from packaging.requirements import Requirement
 
 from analysis import cli as analysis_cli
-from rdr import cli, extras, render
+from rdr.commands import launch, render
+from rdr.messages import extras
 from rdr.tune import __main__ as tune_main
 
 
@@ -43,13 +44,13 @@ def run_launch_py(argv: list[str]) -> None:
 
 def run_console_script(main, script: str, argv: list[str]) -> None:
     sys.argv = [f"/venv/bin/{script}", *argv]
-    raise SystemExit(main(argv) if main is not cli.train else main())
+    raise SystemExit(main(argv) if main is not launch.train else main())
 
 
 # (the command as typed, how to run it with an argv, its argparse parser or None for Hydra's own --help)
 ENTRY_POINTS = [
     ("python launch.py", run_launch_py, None),
-    ("rdr-train", partial(run_console_script, cli.train, "rdr-train"), None),
+    ("rdr-train", partial(run_console_script, launch.train, "rdr-train"), None),
     ("rdr-analysis", partial(run_console_script, analysis_cli.main, "rdr-analysis"), analysis_cli._parser),
     ("python -m analysis", partial(run_module, "analysis"), analysis_cli._parser),
     ("rdr-render", partial(run_console_script, render.main, "rdr-render"), render.parser),

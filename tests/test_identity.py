@@ -1,4 +1,4 @@
-"""rdr/identity.py, the one owner of "two runs are the same experiment": the identity of a config, the keys added
+"""rdr/config/identity.py, the one owner of "two runs are the same experiment": the identity of a config, the keys added
 later, the comparison with a stored identity, and the one flatten that validation, tracking and analysis use."""
 
 import functools
@@ -8,8 +8,7 @@ from helpers import TINY, compose_config
 from omegaconf import OmegaConf
 
 from analysis.cells import cell_identity, flat_identity
-from rdr import tracking
-from rdr.identity import (
+from rdr.config.identity import (
     ADDED_LATER,
     RUNTIME_KEYS,
     RunDirectoryConflict,
@@ -18,6 +17,7 @@ from rdr.identity import (
     identity_of,
     identity_sha256,
 )
+from rdr.recording import tracking
 
 
 @functools.cache

@@ -24,14 +24,14 @@ import torch
 from helpers import ROOT, TINY, compose_config
 from hydra.errors import CompactHydraException
 
-import rdr.lifecycle as lifecycle
+import rdr.run.lifecycle as lifecycle
 from analysis.cli import main as analysis_main
-from rdr import checkpoint
-from rdr.buffer import ReplayBuffer
-from rdr.checkpoint import CheckpointRejected
-from rdr.identity import RunDirectoryConflict, identity_of
-from rdr.records import CsvLog, RunDirectory, RunRecordUnreadable
-from rdr.validation import ConfigError
+from rdr.config.identity import RunDirectoryConflict, identity_of
+from rdr.setup.validation import ConfigError
+from rdr.storage import checkpoint
+from rdr.storage.buffer import ReplayBuffer
+from rdr.storage.checkpoint import CheckpointRejected
+from rdr.storage.records import CsvLog, RunDirectory, RunRecordUnreadable
 
 TIMING = ["wall_time_s", "env_steps_per_s"]
 FINITE_FLOATS = np.full(1000, 0.5, np.float32).tobytes()  # 4000 bytes that decode as plausible weights

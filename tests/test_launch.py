@@ -15,9 +15,9 @@ from omegaconf import OmegaConf
 
 from benchmarks.random_policy import random_returns
 from rdr.algos import REGISTRY
+from rdr.config.identity import RUNTIME_KEYS, unsegmented_keys
 from rdr.envs import validate_env
-from rdr.identity import RUNTIME_KEYS, unsegmented_keys
-from rdr.validation import check_budget
+from rdr.setup.validation import check_budget
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -185,7 +185,7 @@ def test_every_runtime_only_key_is_left_out_of_the_run_path():
     with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("config", return_hydra_config=True)
     excluded = cfg.hydra.job.config.override_dirname.exclude_keys
-    assert excluded == unsegmented_keys()  # conf/config.yaml asks rdr.identity through its resolver
+    assert excluded == unsegmented_keys()  # conf/config.yaml asks rdr.config.identity through its resolver
     assert set(RUNTIME_KEYS) <= set(excluded)
 
 
@@ -253,26 +253,27 @@ def test_launch_sets_the_openmp_wait_policy_unless_the_user_did(user_env, expect
 
 
 def test_conf_config_yaml_sets_only_what_differs_from_the_schema():
-    """rdr.config.Config owns the top-level defaults (Hydra's structured-config idiom); conf/config.yaml sets only a
-    key whose value differs from the schema's (threads: the launch's own default)."""
+    """rdr.config.schema.Config owns the top-level defaults (Hydra's structured-config idiom); conf/config.yaml sets
+    only a key whose value differs from the schema's (threads: the launch's own default)."""
     import dataclasses
 
-    from rdr.config import Config
+    from rdr.config.schema import Config
 
     schema = {f.name: f.default for f in dataclasses.fields(Config)}
     here = {key: value for key, value in OmegaConf.to_container(OmegaConf.load(CONF / "config.yaml")).items()
             if key not in ("defaults", "hydra")}
     assert set(here) <= set(schema)
     repeated = [key for key, value in here.items() if schema[key] == value]
-    assert repeated == [], f"conf/config.yaml repeats the schema's default of {repeated}: leave it to rdr/config.py"
+    assert repeated == [], (f"conf/config.yaml repeats the schema's default of {repeated}: leave it to "
+                            "rdr/config/schema.py")
 
 
 def test_runs_default_to_two_threads_and_parallel_launchers_to_one(monkeypatch):
-    import rdr.config
+    import rdr.config.schema
 
-    assert compose_config().threads == min(2, rdr.config.cpu_count())
+    assert compose_config().threads == min(2, rdr.config.schema.cpu_count())
     assert compose_config("launcher=local").threads == 1
-    monkeypatch.setattr(rdr.config, "cpu_count", lambda: 1)
+    monkeypatch.setattr(rdr.config.schema, "cpu_count", lambda: 1)
     assert compose_config().threads == 1
 
 

@@ -3,8 +3,9 @@ imports only from its own layer or lower ones, and no imports form a cycle.
 
 LAYERS is the one definition of the layering, lowest first. An entry names one module, or with ".*" a package and
 every module below it; a module is placed by the longest entry that covers it, and a new module that no entry
-covers makes the test fail, naming it, until it is placed. Imports under `if TYPE_CHECKING:` are not dependencies
-and are left out."""
+covers makes the test fail, naming it, until it is placed. rdr's layers are its sub-packages: rdr/ itself holds
+only __init__.py, and a new sub-package is placed as a whole. Imports under `if TYPE_CHECKING:` are not
+dependencies and are left out."""
 
 import ast
 import functools
@@ -14,21 +15,16 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("rdr", "analysis", "hydra_plugins")
 
 LAYERS = (
-    ("foundations: config schema, run identity, sweep grids, tasks, networks, population strategies",
-     ("rdr", "rdr.config", "rdr.identity", "rdr.sweep_grids", "rdr.devices", "rdr.rates", "rdr.confhelp",
-      "rdr.hydra_compat", "rdr.envs.*", "rdr.nets", "rdr.regularizer", "rdr.population", "rdr.wording", "rdr.extras",
-      "rdr.safeload", "rdr.run_record")),
-    ("storage: the run directory and what a resume reads", ("rdr.records", "rdr.attempts", "rdr.digests",
-                                                           "rdr.buffer", "rdr.checkpoint", "rdr.migrate")),
+    ("foundations: the config schema and run identity, the tasks, the methods' building blocks, the wording",
+     ("rdr", "rdr.config.*", "rdr.envs.*", "rdr.learning.*", "rdr.messages.*")),
+    ("storage: the run directory, its record and what a resume reads", ("rdr.storage.*",)),
     ("analysis: reads run directories, never the training code", ("analysis.*",)),
-    ("methods, and what the loop records or reports", ("rdr.algos.*", "rdr.selective", "rdr.trajectories",
-                                                        "rdr.tracking", "rdr.actor_eval")),
-    ("validation, and a run's parts built from its config", ("rdr.validation", "rdr.build")),
-    ("the training loop", ("rdr.train", "rdr.run_progress")),
-    ("the run's lifecycle", ("rdr.lifecycle",)),
-    ("entry points: launch, sweep, dry run, tuner, loaders, renderer",
-     ("rdr.cli", "rdr.hydra_config", "rdr.hydra_errors", "rdr.plan", "rdr.plan_text", "rdr.progress", "rdr.runs",
-      "rdr.render", "rdr.tune.*", "hydra_plugins.*", "analysis.cli", "analysis.__main__", "analysis.export")),
+    ("methods, and what the loop records or reports", ("rdr.algos.*", "rdr.recording.*")),
+    ("setup: validation, and a run's parts built from its config", ("rdr.setup.*",)),
+    ("the training loop", ("rdr.loop.*",)),
+    ("the run's lifecycle", ("rdr.run.*",)),
+    ("entry points: launch, dry run, sweep progress, tuner, renderer, the Hydra plugins, the analysis commands",
+     ("rdr.commands.*", "rdr.tune.*", "hydra_plugins.*", "analysis.cli", "analysis.__main__", "analysis.export")),
 )
 
 
@@ -116,6 +112,23 @@ def test_the_imports_form_no_cycle():
 
 def test_the_lifecycle_is_what_the_entry_points_call_and_the_loop_knows_none_of_them():
     edges = graph()
-    for caller in ("rdr.cli", "rdr.plan", "rdr.tune.study"):
-        assert "rdr.lifecycle" in edges[caller] and "rdr.train" not in edges[caller], caller
-    assert "rdr.train" not in edges["rdr.runs"]  # a finished run's parts come from rdr.build, as the loop's do
+    for caller in ("rdr.commands.launch", "rdr.commands.plan", "rdr.tune.study"):
+        assert "rdr.run.lifecycle" in edges[caller] and "rdr.loop.train" not in edges[caller], caller
+    # a finished run's parts come from rdr.setup.build, as the loop's do
+    assert "rdr.loop.train" not in edges["rdr.setup.loading"]
+
+
+def test_rdr_is_its_sub_packages_and_each_is_placed_whole():
+    loose = sorted(p.name for p in (ROOT / "rdr").glob("*.py") if p.name != "__init__.py")
+    assert loose == [], f"rdr/ holds only sub-packages (the layers of LAYERS): move {loose} into one"
+    entries = [entry for _, layer in LAYERS for entry in layer if entry.startswith("rdr.")]
+    assert [e for e in entries if not e.endswith(".*") or e.count(".") != 2] == [], "rdr's entries are packages"
+
+
+def test_no_module_of_rdr_shares_a_name_with_one_of_analysis():
+    """A reader searching for `runs.py` or `trajectories.py` finds the one module they mean."""
+    def names(package: str) -> set[str]:  # its modules' and sub-packages' names
+        found = {p.stem for p in (ROOT / package).rglob("*.py") if p.stem not in ("__init__", "__main__")}
+        return found | {p.name for p in (ROOT / package).rglob("*") if (p / "__init__.py").is_file()}
+
+    assert names("rdr") & names("analysis") == set()

@@ -2,7 +2,7 @@
 same experiments, and computed again bit for bit: a change of how identities, run paths or the run's lifecycle
 are organised must not lose any of them. Since run paths name the budget (runs/<sweep>/<budget>/...),
 a sweep finds each finished one at its old path and launches none of them; a launch of one moves it from its old
-path to the new one (rdr/migrate.py), which `moved` spells; nothing else about them may change."""
+path to the new one (rdr/storage/migrate.py), which `moved` spells; nothing else about them may change."""
 
 import csv
 import json

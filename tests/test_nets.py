@@ -1,7 +1,7 @@
 import torch
 from torch import nn
 
-from rdr.nets import ActorEnsemble, CriticEnsemble, EnsembleMLP, off_diagonal, soft_update
+from rdr.learning.nets import ActorEnsemble, CriticEnsemble, EnsembleMLP, off_diagonal, soft_update
 
 
 def plain_copies(ens: EnsembleMLP) -> list[nn.Sequential]:

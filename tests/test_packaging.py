@@ -1,5 +1,5 @@
 """Packaging: what pyproject.toml installs (packages, configs, console scripts, dependencies, licence), the
-`--help` of rdr-train, and the Python 3.14 shim for hydra's argument parser (rdr/hydra_compat.py)."""
+`--help` of rdr-train, and the Python 3.14 shim for hydra's argument parser (rdr/commands/hydra_compat.py)."""
 
 import argparse
 import ast
@@ -15,8 +15,8 @@ import pytest
 from helpers import CONF, PYPROJECT, ROOT
 from packaging.requirements import Requirement
 
-from rdr import cli, hydra_compat
-from rdr.confhelp import GROUPS, description
+from rdr.commands import hydra_compat, launch
+from rdr.config.confhelp import GROUPS, description
 
 SOURCES = ["rdr", "analysis", "hydra_plugins", "launch.py"]
 
@@ -91,7 +91,7 @@ def test_console_scripts_point_at_the_entry_points():
 def test_help_lists_every_option_with_its_description_and_hides_the_internals(monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["rdr-train", "--help"])
     with pytest.raises(SystemExit) as done:
-        cli.train()  # the packaged configs: pkg://rdr_conf
+        launch.train()  # the packaged configs: pkg://rdr_conf
     assert done.value.code == 0
     out = capsys.readouterr().out
     assert "_schema" not in out and "algo_env" not in out
@@ -151,13 +151,13 @@ def test_the_shim_does_nothing_where_argparse_has_no_check(monkeypatch):
 
 
 def test_a_dry_run_without_multirun_is_refused_before_hydra_starts(monkeypatch):
-    assert cli.dry_run_without_multirun(["experiment=table1", "hydra.sweeper.dry_run=true"])
-    assert not cli.dry_run_without_multirun(["-m", "experiment=table1", "hydra.sweeper.dry_run=true"])
-    assert not cli.dry_run_without_multirun(["hydra.mode=MULTIRUN", "hydra.sweeper.dry_run=true"])
-    assert not cli.dry_run_without_multirun(["hydra.sweeper.dry_run=false"])
+    assert launch.dry_run_without_multirun(["experiment=table1", "hydra.sweeper.dry_run=true"])
+    assert not launch.dry_run_without_multirun(["-m", "experiment=table1", "hydra.sweeper.dry_run=true"])
+    assert not launch.dry_run_without_multirun(["hydra.mode=MULTIRUN", "hydra.sweeper.dry_run=true"])
+    assert not launch.dry_run_without_multirun(["hydra.sweeper.dry_run=false"])
     monkeypatch.setattr(sys, "argv", ["rdr-train", "hydra.sweeper.dry_run=true"])
     with pytest.raises(SystemExit, match="add -m"):
-        cli.train()
+        launch.train()
 
 
 # ----- a wheel, installed into a fresh virtual environment -----------------------------------------------------

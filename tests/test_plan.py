@@ -1,4 +1,4 @@
-"""A sweep's dry run (rdr/plan.py through the union sweeper): states, run directories and cost estimates of
+"""A sweep's dry run (rdr/commands/plan.py through the union sweeper): states, run directories and cost estimates of
 every job, printed without running or creating anything."""
 
 import io
@@ -17,12 +17,14 @@ from helpers import CONF, ROOT, compose_config
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-import rdr.lifecycle as lifecycle
-import rdr.train as train
-from rdr import checkpoint, plan, plan_text, rates
-from rdr.identity import RunDirectoryConflict
-from rdr.records import RunDirectory
-from rdr.wording import duration, number_ranges
+import rdr.loop.train as train
+import rdr.run.lifecycle as lifecycle
+from rdr.commands import plan, plan_text
+from rdr.config import rates
+from rdr.config.identity import RunDirectoryConflict
+from rdr.messages.wording import duration, number_ranges
+from rdr.storage import checkpoint
+from rdr.storage.records import RunDirectory
 
 DRY = "hydra.sweeper.dry_run=true"
 SEGMENT = "algo.batch_size=8,algo.hidden=[8],env.max_episode_steps=50"  # Hydra's override_dirname of the extras
@@ -76,10 +78,10 @@ def test_dry_run_of_a_slurm_sweep_reports_each_job_and_creates_nothing(sweep_dir
     """Through launch.py under Python 3.14's argparse help check (reproduced in py314_argparse.py), with
     launcher=slurm: its `threads` follows hydra.launcher.cpus_per_task (1 here, where the default is 2 on two
     cores), so seed 0's one-thread run prices the jobs."""
-    from rdr import progress
+    from rdr.commands import sweep_progress
 
-    progress.start(sweep_dir / "plan", 2)  # the ledger of an earlier real sweep: a dry run does not report it
-    progress.record(sweep_dir / "plan", {"status": "completed"})
+    sweep_progress.start(sweep_dir / "plan", 2)  # the ledger of an earlier real sweep: a dry run does not report it
+    sweep_progress.record(sweep_dir / "plan", {"status": "completed"})
     before = tree(sweep_dir)
     slurm = ["launcher=slurm", "hydra.launcher.cpus_per_task=1", "hydra.launcher.cluster_parallelism=1"]
     args = ["-m", *[o for o in job(sweep_dir, "0,1,2,3") if o != "threads=1"], *slurm, "hydra.sweeper.dry_run=true"]
@@ -211,7 +213,7 @@ def test_a_big_sweep_is_planned_by_cell_quickly_and_every_job_on_request(tmp_pat
 
 
 def test_launcher_parallelism_comes_from_the_launcher_config():
-    from rdr.config import cpu_count
+    from rdr.config.schema import cpu_count
 
     cores = cpu_count()
     for launcher, expected in [(None, ("basic", 1)), ("local", ("joblib", cores)),
@@ -308,7 +310,7 @@ def test_a_record_written_with_torchs_default_is_priced_at_its_configured_thread
 def test_a_slurm_sweep_may_ask_for_cuda_from_a_machine_without_one_and_plans_it_as_run_would(sweep_dir):
     """The jobs train on the cluster's GPU nodes: the sweeper checks device=cuda's spelling, the job its GPU. A
     CPU run is no completed run of a CUDA job (run() refuses it), so the sweep would launch it, not skip it."""
-    from rdr.validation import ConfigError, check_composed
+    from rdr.setup.validation import ConfigError, check_composed
 
     cuda = compose_job(*job(sweep_dir, 0), "device=cuda", "launcher=slurm")
     check_composed(cuda, device_here=False)

@@ -1,4 +1,4 @@
-"""Tests for rdr.population: CEM-RL's sepCEM and separable CMA-ES as ask/tell strategies."""
+"""Tests for rdr.learning.population: CEM-RL's sepCEM and separable CMA-ES as ask/tell strategies."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 from helpers import roundtrip
 
-from rdr.population import PopulationStrategy, SepCEM, SepCMAES, log_rank_weights, make_strategy
+from rdr.learning.population import PopulationStrategy, SepCEM, SepCMAES, log_rank_weights, make_strategy
 
 # Log-rank weights for parents = 2, by hand: w_i proportional to ln(3 / i), i = 1, 2.
 W1 = math.log(3.0) / (math.log(3.0) + math.log(1.5))  # 0.7304227...

@@ -5,7 +5,7 @@ import platform
 import socket
 import subprocess
 
-from rdr.records import git_changes, git_commit, provenance
+from rdr.storage.records import git_changes, git_commit, provenance
 
 
 def git(repo, *args: str) -> bytes:

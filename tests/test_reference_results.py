@@ -13,8 +13,8 @@ from helpers import ROOT
 
 from analysis.cli import main
 from analysis.publish import PUBLISHED, vouched_published
-from rdr.digests import completed_run_problems
-from rdr.records import run_dirs_under
+from rdr.storage.digests import completed_run_problems
+from rdr.storage.records import run_dirs_under
 
 RESULTS = ROOT / "results" / "reference"
 RECORDS = RESULTS / "records"

@@ -2,8 +2,8 @@ import math
 
 import torch
 
-from rdr.nets import ActorEnsemble
-from rdr.regularizer import distinguishability, diversity_metrics
+from rdr.learning.nets import ActorEnsemble
+from rdr.learning.regularizer import distinguishability, diversity_metrics
 
 
 def test_value_on_a_hand_computed_example():

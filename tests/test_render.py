@@ -1,4 +1,4 @@
-"""Loading a trained agent from its run directory (rdr/runs.py) and rendering it (rdr/render.py)."""
+"""Loading a trained agent from its run directory (rdr/setup/loading.py) and rendering it (rdr/commands/render.py)."""
 
 import json
 import re
@@ -11,15 +11,15 @@ from helpers import TINY, compose_config
 from omegaconf import OmegaConf
 from PIL import Image
 
-import rdr.lifecycle as lifecycle
-import rdr.train as train
-from rdr import render
+import rdr.loop.train as train
+import rdr.run.lifecycle as lifecycle
 from rdr.algos import agent_class
-from rdr.build import env_spec, make_run_env
-from rdr.checkpoint import read_agent
-from rdr.digests import NotAsWritten
-from rdr.records import RunDirectory
-from rdr.runs import agent_file, load_agent, load_config
+from rdr.commands import render
+from rdr.setup.build import env_spec, make_run_env
+from rdr.setup.loading import agent_file, load_agent, load_config
+from rdr.storage.checkpoint import read_agent
+from rdr.storage.digests import NotAsWritten
+from rdr.storage.records import RunDirectory
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +50,7 @@ def gif_frames(path):
         return frames
 
 
-# ----- rdr/runs.py ---------------------------------------------------------------------------------------
+# ----- rdr/setup/loading.py ---------------------------------------------------------------------------------------
 def test_load_config_rebuilds_the_typed_config(run_dir):
     cfg = load_config(run_dir)
     expected = lifecycle.to_config(compose_config(*TINY, "keep_checkpoint=true"))
@@ -91,7 +91,7 @@ def test_make_run_env_gives_the_trainers_task(tmp_path):
     np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.env.unwrapped.goal)
 
 
-# ----- rdr/render.py: 2D tasks, drawn with matplotlib -------------------------------------------------------
+# ----- rdr/commands/render.py: 2D tasks, drawn with matplotlib -------------------------------------------------------
 def test_2d_gif_of_the_trained_policy(run_dir, tmp_path, capsys):
     out = tmp_path / "nav.gif"
     assert render.main([str(run_dir), "--out", str(out), "--max-steps", "6", "--size", "160"]) == 0
@@ -157,7 +157,7 @@ def test_2d_mp4_where_ffmpeg_is_installed(run_dir, tmp_path):
     assert out.stat().st_size > 0
 
 
-# ----- rdr/render.py: MuJoCo tasks, offscreen --------------------------------------------------------------
+# ----- rdr/commands/render.py: MuJoCo tasks, offscreen --------------------------------------------------------------
 @pytest.fixture
 def gl(monkeypatch):
     """The headless OpenGL backend that works here; the test is skipped, with the fix, where none does."""

@@ -13,10 +13,10 @@ import pandas as pd
 import pytest
 import torch
 
-import rdr.buffer
-import rdr.lifecycle as lifecycle
-import rdr.train as train
-from rdr import checkpoint
+import rdr.loop.train as train
+import rdr.run.lifecycle as lifecycle
+import rdr.storage.buffer
+from rdr.storage import checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = ["wall_time_s", "env_steps_per_s"]
@@ -53,7 +53,7 @@ def read_eval(path: Path) -> pd.DataFrame:
 
 
 def assert_attempts(record: dict, first_status: str) -> None:
-    """result.json keeps both attempts; its top-level wall time and rate are their sums (rdr/attempts.py)."""
+    """result.json keeps both attempts; its top-level wall time and rate are their sums (rdr/storage/attempts.py)."""
     first, second = record["attempts"]
     assert record["restarts"] == 1 and (first["status"], second["status"]) == (first_status, "completed")
     assert first["start_step"] == 0 and first["steps"] >= 130  # a dead attempt keeps its last evaluation
@@ -175,10 +175,10 @@ def test_a_second_ctrl_c_stops_the_run_at_once_and_records_it_interrupted(tiny, 
 
 
 def test_incremental_checkpoints_write_only_the_changed_replay_chunks(tiny, tmp_path, monkeypatch):
-    monkeypatch.setattr(rdr.buffer, "CHUNK", 64)
+    monkeypatch.setattr(rdr.storage.buffer, "CHUNK", 64)
     written = []
-    original = rdr.buffer.atomic_write_bytes
-    monkeypatch.setattr(rdr.buffer, "atomic_write_bytes", lambda path, *a, **k: (written.append(path.name),
+    original = rdr.storage.buffer.atomic_write_bytes
+    monkeypatch.setattr(rdr.storage.buffer, "atomic_write_bytes", lambda path, *a, **k: (written.append(path.name),
                                                                                  original(path, *a, **k)))
     cfg = lifecycle.to_config(tiny("keep_checkpoint=true"))
     lifecycle.run(cfg, tmp_path)
@@ -236,7 +236,7 @@ def test_non_finite_loss_stops_the_run_as_diverged(tiny, tmp_path, monkeypatch):
 
 
 def test_a_record_written_before_attempts_were_kept_reads_as_its_last_attempt():
-    from rdr import attempts
+    from rdr.storage import attempts
 
     old = {"status": "running", "started_at": "2026-12-01T00:00:00+00:00", "finished_at": None, "steps": 300,
            "wall_time_s": None, "env_steps_per_s": None, "resumed_from": {"step": 200}, "hostname": "node7",

@@ -1,5 +1,5 @@
-"""rdr/run_record.py: the one list of run statuses (every writer and reader of result.json's status uses it, and a
-record holds the same bytes as when statuses were plain strings) and the one final-window rule."""
+"""rdr/storage/run_record.py: the one list of run statuses (every writer and reader of result.json's status uses it, and
+a record holds the same bytes as when statuses were plain strings) and the one final-window rule."""
 
 import json
 import math
@@ -11,10 +11,10 @@ from helpers import ROOT
 from analysis.report_page import REMEDIES
 from analysis.rescoring import UNSCORED
 from analysis.runs import STATUSES, load_runs, recompute_final_return
-from rdr import tracking
-from rdr.digests import completed_run_problems, vouched_files
-from rdr.records import RunDirectory
-from rdr.run_record import Status, final_return
+from rdr.recording import tracking
+from rdr.storage.digests import completed_run_problems, vouched_files
+from rdr.storage.records import RunDirectory
+from rdr.storage.run_record import Status, final_return
 
 LEGACY = ROOT / "tests" / "data" / "legacy_runs"
 
@@ -49,9 +49,9 @@ def test_the_final_return_is_the_mean_of_the_evaluations_after_the_windows_start
 
 
 def test_every_reader_gives_the_legacy_runs_final_return_bit_for_bit(tmp_path):
-    """The analysis (analysis.runs, hence rescoring) and the check of a record against its files (rdr.digests: here
-    on copies whose records vouch for their files, as a completed run's does now) recompute, from eval.csv, the very
-    float the old code recorded; one ulp off is a changed record."""
+    """The analysis (analysis.runs, hence rescoring) and the check of a record against its files (rdr.storage.digests:
+    here on copies whose records vouch for their files, as a completed run's does now) recompute, from eval.csv, the
+    very float the old code recorded; one ulp off is a changed record."""
     completed = [path.parent for path in sorted(LEGACY.rglob("result.json"))
                  if json.loads(path.read_text())["status"] == Status.COMPLETED]
     assert len(completed) >= 5

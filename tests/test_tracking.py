@@ -1,5 +1,5 @@
-"""Tracking backends (rdr/tracking.py) with the real libraries: one tiny run killed with SIGKILL after its second
-checkpoint and resumed, logging to TensorBoard, W&B (offline) and MLflow at once; every assertion reads it back
+"""Tracking backends (rdr/recording/tracking.py) with the real libraries: one tiny run killed with SIGKILL after its
+second checkpoint and resumed, logging to TensorBoard, W&B (offline) and MLflow at once; every assertion reads it back
 with the backend's own client: each step once, with the values of the attempt that wrote the CSV files."""
 
 import contextlib
@@ -16,12 +16,12 @@ import pytest
 from helpers import TINY, compose_config
 from hydra.errors import MissingConfigException
 
-import rdr.lifecycle as lifecycle
-from rdr import tracking
-from rdr.identity import identity_of
-from rdr.run_record import Status
-from rdr.train import Diverged
-from rdr.validation import ConfigError, validate
+import rdr.run.lifecycle as lifecycle
+from rdr.config.identity import identity_of
+from rdr.loop.train import Diverged
+from rdr.recording import tracking
+from rdr.setup.validation import ConfigError, validate
+from rdr.storage.run_record import Status
 
 ALL = "logger=[csv,tensorboard,wandb,mlflow]"
 KILL_AT = 260  # train rows every 20 updates: 220 and 240 are logged after the checkpoint at 200, then SIGKILL
@@ -29,7 +29,7 @@ KILLED_RUN = f"""
 import os, signal, sys
 sys.path.insert(0, {str(Path(__file__).parent)!r})
 from helpers import TINY, compose_config
-import rdr.lifecycle as lifecycle, rdr.train as train
+import rdr.run.lifecycle as lifecycle, rdr.loop.train as train
 log_train = train.Trainer.log_train
 def kill_at(self, logs):
     if self.progress.step >= {KILL_AT}:
@@ -63,7 +63,7 @@ def resumed(tmp_path_factory) -> Path:
 
 
 def run_root_of(run_dir: Path) -> Path:
-    """The run root above a run directory of sweep `trk` (the run path's depth is rdr.config.run_path's)."""
+    """The run root above a run directory of sweep `trk` (the run path's depth is rdr.config.schema.run_path's)."""
     return next(parent.parent for parent in run_dir.parents if parent.name == "trk")
 
 
@@ -232,7 +232,7 @@ class Recorder(Broken):
 
 def test_a_backend_failing_mid_run_warns_once_and_the_others_go_on(caplog):
     broken, recorder = Broken(), Recorder()
-    with caplog.at_level(logging.WARNING, logger="rdr.tracking"), tracking.Trackers(
+    with caplog.at_level(logging.WARNING, logger="rdr.recording.tracking"), tracking.Trackers(
             {"wandb": broken, "tensorboard": recorder}) as trackers:
         for step in (10, 20, 30):
             trackers("train", {"step": step, "loss": 1.0})

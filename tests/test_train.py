@@ -14,12 +14,12 @@ import pytest
 import torch
 from helpers import ROOT, SMOKE, compose_config
 
-import rdr.lifecycle as lifecycle
-import rdr.train as train
+import rdr.loop.train as train
+import rdr.run.lifecycle as lifecycle
+from rdr.config.identity import RunDirectoryConflict
 from rdr.envs import make_env
-from rdr.identity import RunDirectoryConflict
-from rdr.records import RunDirectory
-from rdr.validation import ConfigError, validate
+from rdr.setup.validation import ConfigError, validate
+from rdr.storage.records import RunDirectory
 
 TIMING = ["wall_time_s", "env_steps_per_s"]
 

@@ -1,4 +1,4 @@
-"""Recorded trajectories (rdr/trajectories.py) and their pictures (analysis/trajectories.py)."""
+"""Recorded trajectories (rdr/recording/trajectory_log.py) and their pictures (analysis/trajectories.py)."""
 
 import json
 import random
@@ -10,14 +10,12 @@ import pytest
 import torch
 from helpers import TINY, assert_states_equal, compose_config
 
-import rdr.lifecycle as lifecycle
-import rdr.train as train
+import rdr.loop.train as train
+import rdr.run.lifecycle as lifecycle
 from analysis import trajectories as plots
 from rdr.algos import agent_class
-from rdr.build import env_spec, make_run_env
 from rdr.envs import ENV_IDS, agent_position, make_env
-from rdr.runs import load_agent
-from rdr.trajectories import (
+from rdr.recording.trajectory_log import (
     PERTURBATIONS,
     load_trajectories,
     perturb,
@@ -25,6 +23,8 @@ from rdr.trajectories import (
     save_trajectories,
     trajectory_file,
 )
+from rdr.setup.build import env_spec, make_run_env
+from rdr.setup.loading import load_agent
 
 TIMING = ["wall_time_s", "env_steps_per_s"]
 

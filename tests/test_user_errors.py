@@ -15,9 +15,9 @@ from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import ConfigCompositionException
 
-from rdr import lifecycle
-from rdr.validation import ConfigError, task_config, validate
-from rdr.wording import closest
+from rdr.messages.wording import closest
+from rdr.run import lifecycle
+from rdr.setup.validation import ConfigError, task_config, validate
 
 UNSET = "${oc.env:RDR_TEST_UNSET_VARIABLE}"  # the environment of every case below lacks it
 EXPLICIT = "hydra.run.dir=explicit"  # a run directory named on the command line: it must not be left behind

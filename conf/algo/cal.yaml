@@ -2,5 +2,5 @@
 # advantage term (beta_CAL 0.019), acting by the sum of all critics, one shared batch. The RDR paper's shared
 # gamma 0.99 / lr 1e-3 / 256-256 / default init; the reference's own values are algo=cal_reference.
 defaults:
-  - /schemas/algo/cal@_here_  # the structured config of rdr/algos (rdr/hydra_config.py)
+  - /schemas/algo/cal@_here_  # the structured config of rdr/algos (rdr/commands/hydra_config.py)
 name: cal

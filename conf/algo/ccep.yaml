@@ -2,5 +2,5 @@
 # fresh uniform context every env step, one twin critic with its second head negated, and styles
 # min/max/Q1/Q2/mean for contexts 0..4 (cycled for other actor counts); evaluation: context 0.
 defaults:
-  - /schemas/algo/ccep@_here_  # the structured config of rdr/algos (rdr/hydra_config.py)
+  - /schemas/algo/ccep@_here_  # the structured config of rdr/algos (rdr/commands/hydra_config.py)
 name: ccep

@@ -4,5 +4,5 @@
 # algo.es: sigma_init (initial variance 1e-3), damp (1e-3) decayed by damp_tau (0.95) towards
 # damp_limit (1e-5), elitism (false), antithetic (true).
 defaults:
-  - /schemas/algo/cepg@_here_  # the structured config of rdr/algos (rdr/hydra_config.py)
+  - /schemas/algo/cepg@_here_  # the structured config of rdr/algos (rdr/commands/hydra_config.py)
 name: cepg

@@ -3,5 +3,5 @@
 # steps against the shared twin critic, one episode each, fitness = return; evaluation: the mean.
 # algo.es: sigma_init (C_init, a per-parameter variance, 1e-3), step_size_init (1), antithetic (true).
 defaults:
-  - /schemas/algo/cmaes@_here_  # the structured config of rdr/algos (rdr/hydra_config.py)
+  - /schemas/algo/cmaes@_here_  # the structured config of rdr/algos (rdr/commands/hydra_config.py)
 name: cmaes

@@ -5,7 +5,7 @@
 # Each base keeps its per-task values (conf/algo_env/<base>_<env>.yaml, e.g. DARC's nu 0.15 on Hopper): they
 # land in algo.base_task_params.<base>, and algo.base_params win over them.
 defaults:
-  - /schemas/algo/serda@_here_  # the structured config of rdr/algos (rdr/hydra_config.py)
+  - /schemas/algo/serda@_here_  # the structured config of rdr/algos (rdr/commands/hydra_config.py)
   - optional /algo_env@base_task_params.darc: darc_${env}
   - optional /algo_env@base_task_params.gd3: gd3_${env}
   - optional /algo_env@base_task_params.tddr: tddr_${env}

@@ -5,5 +5,5 @@
 # k's reward; no_disc is the plain ensemble. algo.alpha: 0.05 (navigation, the paper's TEEN
 # tasks); the spec suggests 0.2 for MuJoCo locomotion.
 defaults:
-  - /schemas/algo/teen@_here_  # the structured config of rdr/algos (rdr/hydra_config.py)
+  - /schemas/algo/teen@_here_  # the structured config of rdr/algos (rdr/commands/hydra_config.py)
 name: teen

@@ -1,6 +1,6 @@
 # The default experiment: a few minutes on a 2-core laptop CPU, long enough to learn 2DNav-v1.
 defaults:
-  - /schemas/budget@_here_  # rdr.config.BudgetConfig (rdr/hydra_config.py)
+  - /schemas/budget@_here_  # rdr.config.schema.BudgetConfig (rdr/commands/hydra_config.py)
 name: demo
 total_steps: 10000
 start_steps: 1000

@@ -1,6 +1,6 @@
 # The paper's protocol scaled by 1/5: for a workstation (hours, not days).
 defaults:
-  - /schemas/budget@_here_  # rdr.config.BudgetConfig (rdr/hydra_config.py)
+  - /schemas/budget@_here_  # rdr.config.schema.BudgetConfig (rdr/commands/hydra_config.py)
 name: short
 total_steps: 200000
 start_steps: 2000

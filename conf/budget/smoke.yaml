@@ -1,6 +1,6 @@
 # Seconds: proves a configuration runs end to end (tests, CI). Learns nothing.
 defaults:
-  - /schemas/budget@_here_  # rdr.config.BudgetConfig (rdr/hydra_config.py)
+  - /schemas/budget@_here_  # rdr.config.schema.BudgetConfig (rdr/commands/hydra_config.py)
 name: smoke
 total_steps: 300
 start_steps: 100

@@ -13,7 +13,7 @@ This launcher submits exactly as the plugin does, then waits with a watchdog ins
 - a job that SLURM reports ended (COMPLETED, CANCELLED, FAILED, TIMEOUT, OUT_OF_MEMORY, NODE_FAIL,
   PREEMPTED, ...) or no longer knows, and whose result file has not appeared `result_wait_s` seconds later
   (a shared filesystem can lag), is given up: its line names the SLURM state, the run directory and where
-  a rerun resumes it (rdr.plan's decision, as the dry run prints it);
+  a rerun resumes it (rdr.commands.plan's decision, as the dry run prints it);
 - a job that comes back with submitit's UncompletedJobError (its time limit hit with no requeue left) is
   reported the same way, without the traceback;
 - a job SLURM holds (JobHeldAdmin, a requeue hold) is named once with the command that releases it.
@@ -42,7 +42,7 @@ from hydra_plugins.hydra_submitit_launcher.submitit_launcher import SlurmLaunche
 from omegaconf import OmegaConf
 
 from hydra_plugins.rdr_slurm.results import ResultRefused, job_result
-from rdr.wording import plural
+from rdr.messages.wording import plural
 
 # States of a job that will not run again by itself (squeue's %T); anything else may still run or requeue.
 ENDED = {"BOOT_FAIL", "CANCELLED", "COMPLETED", "DEADLINE", "FAILED", "NODE_FAIL", "OUT_OF_MEMORY", "PREEMPTED",
@@ -209,8 +209,8 @@ class Watch:
         """Record a job that ended without finishing its run: in the ledger (unless its own process already
         counted it), one line on the terminal, and a failed JobReturn."""
         from hydra_plugins.rdr_sweeper.union_sweeper import job_hydra_config
-        from rdr import progress
-        from rdr.plan import NEW, RESUME, plan_job
+        from rdr.commands import sweep_progress
+        from rdr.commands.plan import NEW, RESUME, plan_job
 
         overrides = self.job_overrides[i]
         cfg = self.launcher.hydra_context.config_loader.load_sweep_config(self.launcher.config, list(overrides))
@@ -222,14 +222,14 @@ class Watch:
             then = "a rerun trains it from step 0 (it left no checkpoint)"
         else:
             then = f"a rerun finds it {plan.state_text}" + (f" ({plan.detail})" if plan.detail else "")
-        self.lost[i] = f"{progress.shown(plan.run_dir)}: {reason}; {then}"
+        self.lost[i] = f"{sweep_progress.shown(plan.run_dir)}: {reason}; {then}"
         wall = time.monotonic() - self.started
         if counted:
-            done, total = progress.count(self.sweep_dir)
+            done, total = sweep_progress.count(self.sweep_dir)
         else:
-            done, total = progress.record(self.sweep_dir, {"run_dir": str(plan.run_dir), "status": "interrupted",
+            done, total = sweep_progress.record(self.sweep_dir, {"run_dir": str(plan.run_dir), "status": "interrupted",
                                                            "final_return": None, "wall_s": wall})
-        print(progress.job_line(done, total, "interrupted", None, wall, progress.shown(plan.run_dir))
+        print(sweep_progress.job_line(done, total, "interrupted", None, wall, sweep_progress.shown(plan.run_dir))
               + f"\n    {reason}; {then}", flush=True)
         ret = JobReturn(overrides=list(overrides), status=JobStatus.FAILED)
         ret.return_value = SweepIncomplete(self.lost[i])  # replaced by the whole list once every job is in

@@ -14,16 +14,16 @@ with `override /hydra/sweeper: union` and list the grids:
 Each grid is swept as BasicSweeper sweeps `params`: params, then the grid, then the command line (a key
 given later replaces it). Jobs that two grids share run once. With no grids it is the BasicSweeper.
 
-Before the first job starts, every job's config is composed and checked by rdr.validation, so a bad value
+Before the first job starts, every job's config is composed and checked by rdr.setup.validation, so a bad value
 anywhere in a sweep (a negative beta, TD3 with RDR, an actor count an algorithm cannot take) is refused
 before any compute, with the job's overrides in the message. This is the platform's default sweeper.
 
 `hydra.sweeper.dry_run=true` stops after that check: it prints each job's run directory, state and
-estimated cost (rdr/plan.py; a big sweep by cell, each job with `hydra.sweeper.list_jobs=true`: rdr/plan_text.py)
-and runs nothing, creating no directory. Each config shape (the choice of config groups) is composed once
-(job_configs.py), so checking Table I's 280 jobs takes seconds. A real sweep hands the launcher only
+estimated cost (rdr/commands/plan.py; a big sweep by cell, each job with `hydra.sweeper.list_jobs=true`:
+rdr/commands/plan_text.py) and runs nothing, creating no directory. Each config shape (the choice of config groups) is
+composed once (job_configs.py), so checking Table I's 280 jobs takes seconds. A real sweep hands the launcher only
 the jobs that would train: completed runs (and diverged ones, unless `retry` is given) are decided by the
-dry run's own rdr.plan.job_state, counted as skipped and never submitted, so a rerun of a finished sweep
+dry run's own rdr.commands.plan.job_state, counted as skipped and never submitted, so a rerun of a finished sweep
 on SLURM queues nothing.
 Hydra only instantiates plugins from the hydra_plugins package, which is why this lives here.
 """
@@ -65,14 +65,14 @@ class UnionSweeper(BasicSweeper):
 
     def expand(self, arguments: list[str]) -> list[list[str]]:
         """The override lists of every job, in grid order, without repeats."""
-        from rdr.sweep_grids import union_jobs
+        from rdr.config.sweep_grids import union_jobs
 
         return union_jobs(self.params, self.grids, arguments, self.hydra_context.config_loader)
 
     def sweep(self, arguments: list[str]):
-        from rdr import plan, plan_text, progress
-        from rdr.lifecycle import StorageFailed
-        from rdr.validation import check_resolves
+        from rdr.commands import plan, plan_text, sweep_progress
+        from rdr.run.lifecycle import StorageFailed
+        from rdr.setup.validation import check_resolves
 
         self._jobs = self.expand(arguments)
         check_resolves(self.config, "hydra.sweep.dir")
@@ -84,9 +84,9 @@ class UnionSweeper(BasicSweeper):
         sweep_dir = Path(self.config.hydra.sweep.dir)
         done = [p for p in plans if p.state in plan.SKIPPED]
         try:
-            progress.start(sweep_dir, len(self._jobs))  # the count of its progress lines
+            sweep_progress.start(sweep_dir, len(self._jobs))  # the count of its progress lines
             if done:
-                progress.record_skipped(sweep_dir, done)
+                sweep_progress.record_skipped(sweep_dir, done)
         except OSError as err:  # a full disk, a read-only sweep folder: before any job, and without a traceback
             raise StorageFailed(f"{err}\nnothing was launched and no run was changed. Free space (or make {sweep_dir} "
                                 "writable) and rerun the same command.") from None
@@ -94,15 +94,15 @@ class UnionSweeper(BasicSweeper):
         try:
             return super().sweep(arguments)  # BasicSweeper creates the sweep directory here
         except BaseException:
-            progress.print_closing_count(sweep_dir)  # Hydra skips on_multirun_end, which prints it otherwise
+            sweep_progress.print_closing_count(sweep_dir)  # Hydra skips on_multirun_end, which prints it otherwise
             raise
 
     def check_and_plan(self, jobs: list[list[str]]) -> list:
-        """What each job would do (rdr.plan.plan_job), as the dry run prints it and the real sweep filters on, after
-        checking every job's composed config; raises naming every invalid job."""
+        """What each job would do (rdr.commands.plan.plan_job), as the dry run prints it and the real sweep filters on,
+        after checking every job's composed config; raises naming every invalid job."""
         from hydra_plugins.rdr_sweeper.job_configs import JobConfigs
-        from rdr.plan import plan_checked, shared_directories
-        from rdr.validation import ConfigError, validate  # the training side owns what is valid
+        from rdr.commands.plan import plan_checked, shared_directories
+        from rdr.setup.validation import ConfigError, validate  # the training side owns what is valid
 
         problems, plans = [], []
         # SLURM jobs train on the cluster's nodes: a GPU there is checked by the job, not on this (login) node
@@ -134,13 +134,13 @@ class UnionSweeper(BasicSweeper):
 
 
 def run_dir_and_config(cfg: DictConfig) -> tuple[Path, Any]:
-    """A job's run directory and typed config (rdr.validation.task_config), which takes the hydra node from cfg, this
-    job's own copy, instead of copying it: so the directory, which the hydra node names, is read first. A value the
+    """A job's run directory and typed config (rdr.setup.validation.task_config), which takes the hydra node from cfg,
+    this job's own copy, instead of copying it: so the directory, which the hydra node names, is read first. A value the
     directory needs that does not resolve is refused as task_config words it."""
     from omegaconf.errors import OmegaConfBaseException
 
-    from rdr.plan import job_dir
-    from rdr.validation import task_config
+    from rdr.commands.plan import job_dir
+    from rdr.setup.validation import task_config
 
     try:
         run_dir = job_dir(cfg)

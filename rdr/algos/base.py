@@ -24,10 +24,10 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig
-from rdr.nets import ActorEnsemble, CriticEnsemble, adam, off_diagonal, soft_update
-from rdr.regularizer import distinguishability, diversity_metrics, unit_metrics
+from rdr.config.schema import AlgoConfig
+from rdr.learning.nets import ActorEnsemble, CriticEnsemble, adam, off_diagonal, soft_update
+from rdr.learning.regularizer import distinguishability, diversity_metrics, unit_metrics
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,9 @@ import torch
 from torch import Tensor, nn
 
 from rdr.algos.base import ActorCritic
-from rdr.buffer import Batch
-from rdr.config import AlgoConfig, Check, within
-from rdr.nets import EnsembleLinear
+from rdr.config.schema import AlgoConfig, Check, within
+from rdr.learning.nets import EnsembleLinear
+from rdr.storage.buffer import Batch
 
 
 @dataclass

@@ -22,9 +22,9 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from rdr.algos.base import ActorCritic
-from rdr.buffer import Batch
-from rdr.config import AlgoConfig, Check, one_of
-from rdr.nets import ActorEnsemble, CriticEnsemble
+from rdr.config.schema import AlgoConfig, Check, one_of
+from rdr.learning.nets import ActorEnsemble, CriticEnsemble
+from rdr.storage.buffer import Batch
 
 EVAL_RULES = ("context0", "argmax_q")
 

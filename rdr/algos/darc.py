@@ -13,9 +13,9 @@ import torch
 from torch import Tensor
 
 from rdr.algos.base import ActorCritic
-from rdr.buffer import Batch
-from rdr.config import AlgoConfig, Check, at_least, within
-from rdr.nets import off_diagonal
+from rdr.config.schema import AlgoConfig, Check, at_least, within
+from rdr.learning.nets import off_diagonal
+from rdr.storage.buffer import Batch
 
 
 @dataclass

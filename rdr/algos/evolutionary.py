@@ -1,5 +1,5 @@
 """CMAES and CEPG: the CEM-RL generation loop (Pourchot & Sigaud, ICLR 2019, arXiv 1810.01222;
-apourchot/CEM-RL @ 1a45822, es_grad.py) over two population strategies of rdr.population.
+apourchot/CEM-RL @ 1a45822, es_grad.py) over two population strategies of rdr.learning.population.
 
 One implementation, `CEMRL`; the two registrations differ only in the search distribution:
 CMAES = separable CMA-ES (the repo's `sepCMAES`), CEPG = separable CEM (`sepCEM`, i.e. CEM-RL itself; the
@@ -28,16 +28,16 @@ import torch
 from torch import Tensor, nn
 
 from rdr.algos.base import ActorCritic, Agent
-from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig, Check, at_least, positive, within
-from rdr.nets import ActorEnsemble, adam, soft_update
-from rdr.population import make_strategy
-from rdr.regularizer import distinguishability
+from rdr.config.schema import AlgoConfig, Check, at_least, positive, within
+from rdr.learning.nets import ActorEnsemble, adam, soft_update
+from rdr.learning.population import make_strategy
+from rdr.learning.regularizer import distinguishability
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 
 @dataclass
 class SepCEMParams:
-    """rdr.population.SepCEM's settings; CEM-RL's defaults (sigma_init is a variance)."""
+    """rdr.learning.population.SepCEM's settings; CEM-RL's defaults (sigma_init is a variance)."""
 
     sigma_init: float = 1e-3
     damp: float = 1e-3
@@ -53,7 +53,7 @@ class SepCEMParams:
 
 @dataclass
 class SepCMAESParams:
-    """rdr.population.SepCMAES's settings: C_init = CEM-RL's variance 1e-3, sigma = 1 (spec 4.2)."""
+    """rdr.learning.population.SepCMAES's settings: C_init = CEM-RL's variance 1e-3, sigma = 1 (spec 4.2)."""
 
     sigma_init: float = 1e-3
     step_size_init: float = 1.0

@@ -16,8 +16,8 @@ import torch
 from torch import Tensor
 
 from rdr.algos.base import ActorCritic
-from rdr.buffer import Batch
-from rdr.config import AlgoConfig, Check, one_of, positive
+from rdr.config.schema import AlgoConfig, Check, one_of, positive
+from rdr.storage.buffer import Batch
 
 # When |sum_k w_k| is below this fraction of sum_k |w_k| (in particular 0/0: all q_k equal under poly or relu
 # with bias 0), the weighted mean is undefined or pure rounding: use the plain mean instead.

@@ -13,9 +13,9 @@ import torch
 from torch import Tensor, nn
 
 from rdr.algos.base import ActorCritic
-from rdr.buffer import Batch
-from rdr.config import AlgoConfig, Check, positive
-from rdr.nets import GaussianActorEnsemble, adam
+from rdr.config.schema import AlgoConfig, Check, positive
+from rdr.learning.nets import GaussianActorEnsemble, adam
+from rdr.storage.buffer import Batch
 
 
 @dataclass

@@ -4,7 +4,7 @@ with every parameter unverified (docs/algorithms-double-actor.md, "SER-DA").
 
 Composition: SER-DA holds a base agent (DARC by default; GD3 or TDDR) and changes one thing, which
 minibatch each pair trains on. Stage i (pair i: actor i and critic i) draws its minibatch with
-rdr.selective.SelectiveSampler for actor i; the base method's target, losses, acting and RDR term are the
+rdr.algos.selective.SelectiveSampler for actor i; the base method's target, losses, acting and RDR term are the
 base's own code. The base's batched step runs both stages at once, each on its own selected minibatch.
 """
 
@@ -21,10 +21,10 @@ from torch import Tensor
 from rdr.algos.base import ActorCritic, Agent
 from rdr.algos.darc import DARC
 from rdr.algos.gd3 import GD3
+from rdr.algos.selective import SelectiveSampler, SelectiveSettings
 from rdr.algos.tddr import TDDR
-from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig, Check, one_of
-from rdr.selective import SelectiveSampler, SelectiveSettings
+from rdr.config.schema import AlgoConfig, Check, one_of
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 BASES: dict[str, type[ActorCritic]] = {"darc": DARC, "gd3": GD3, "tddr": TDDR}
 

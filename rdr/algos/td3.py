@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rdr.algos.base import ActorCritic
-from rdr.config import AlgoConfig
+from rdr.config.schema import AlgoConfig
 
 
 @dataclass

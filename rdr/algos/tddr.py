@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from torch import Tensor
 
 from rdr.algos.base import ActorCritic
-from rdr.buffer import Batch
-from rdr.config import AlgoConfig
+from rdr.config.schema import AlgoConfig
+from rdr.storage.buffer import Batch
 
 
 @dataclass

@@ -30,9 +30,9 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from rdr.algos.base import ActorCritic
-from rdr.buffer import Batch, ReplayBuffer
-from rdr.config import AlgoConfig, Check, at_least, one_of, positive
-from rdr.nets import CriticEnsemble, EnsembleMLP, adam
+from rdr.config.schema import AlgoConfig, Check, at_least, one_of, positive
+from rdr.learning.nets import CriticEnsemble, EnsembleMLP, adam
+from rdr.storage.buffer import Batch, ReplayBuffer
 
 VARIANTS = ("full", "no_disc")
 EVAL_RULES = ("mean_action", "argmax_q", "argmax_mean_q")

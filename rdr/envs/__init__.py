@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium.envs.registration import load_env_creator
 
 from rdr.envs.tasks import TASK_MODES, check_choices
-from rdr.wording import did_you_mean
+from rdr.messages.wording import did_you_mean
 
 __all__ = [
     "DEFAULT_HORIZON",

@@ -3,7 +3,7 @@
 Covers the tasks of this platform: gymnasium's MuJoCo envs (MuJoCo's full integration state, which
 includes the solver's warm start, so the next step is bit-identical), the 2D point-mass tasks (the
 position), the navigation tasks' current goal or layout, and the TimeLimit's step count. The RNGs are
-saved separately (rdr/checkpoint.py).
+saved separately (rdr/storage/checkpoint.py).
 """
 
 from __future__ import annotations

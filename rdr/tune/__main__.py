@@ -21,7 +21,7 @@ import argparse  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 
-from rdr import extras  # noqa: E402
+from rdr.messages import extras  # noqa: E402
 from rdr.tune.score import REFERENCES  # noqa: E402
 
 

@@ -16,12 +16,12 @@ from optuna.storages import fail_stale_trials
 from optuna.trial import TrialState
 from sqlalchemy.exc import SQLAlchemyError
 
-import rdr.hydra_config
-from rdr.records import withhold_write_from_others
+import rdr.commands.hydra_config
+from rdr.setup.validation import ConfigError
+from rdr.storage.records import withhold_write_from_others
 from rdr.tune import study as studies
 from rdr.tune.score import REFERENCES
 from rdr.tune.space import SpecError, parse_space, split_top_level
-from rdr.validation import ConfigError
 
 
 def _csv(text: str | None, name: str, cast=str) -> tuple:
@@ -102,7 +102,7 @@ def make_plan(args: argparse.Namespace) -> studies.Plan:
 
 def run(args: argparse.Namespace) -> int:
     """The study of the parsed command line: check everything, open the storage, run the trials, summarise."""
-    rdr.hydra_config.register()
+    rdr.commands.hydra_config.register()
     try:
         plan = make_plan(args)
     except (SpecError, ConfigError, HydraException, OmegaConfBaseException) as err:

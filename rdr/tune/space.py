@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import optuna
 
-from rdr.identity import unsegmented_keys
+from rdr.config.identity import unsegmented_keys
 
 KINDS = ("log", "float", "int", "cat")
 # Keys a trial may not search: the tasks and seeds the objective averages over (--envs, --seeds), and every
-# override that adds no run-path segment (rdr.identity.unsegmented_keys: the study's name, the budget every
+# override that adds no run-path segment (rdr.config.identity.unsegmented_keys: the study's name, the budget every
 # trial is compared on, the runtime-only keys), as two of its values would share one directory; but the keys
 # the run path spells (algo, beta, n_actors), which give each value its own.
 RESERVED = tuple(dict.fromkeys(key.split(".")[0] for key in ("env", "seed", *unsegmented_keys())

@@ -2,7 +2,7 @@
 workers that run trials against the shared storage.
 
 Every run of a trial is composed from conf/ with Hydra's compose API, exactly as `python launch.py OVERRIDES`
-would compose it, and trained by `rdr.lifecycle.run` in the directory launch.py would use: the study's runs are
+would compose it, and trained by `rdr.run.lifecycle.run` in the directory launch.py would use: the study's runs are
 ordinary run directories under RUN_ROOT/STUDY/, which the analysis reads like any sweep.
 """
 
@@ -23,12 +23,12 @@ from omegaconf.errors import OmegaConfBaseException
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 from optuna.trial import TrialState
 
-import rdr.hydra_config
-from rdr import lifecycle
-from rdr.run_record import Status
+import rdr.commands.hydra_config
+from rdr.run import lifecycle
+from rdr.setup.validation import ConfigError, task_config, validate
+from rdr.storage.run_record import Status
 from rdr.tune.score import normalised_return
 from rdr.tune.space import Param, SpecError
-from rdr.validation import ConfigError, task_config, validate
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
 STORAGE_FILE = "study.db"
@@ -233,7 +233,7 @@ def objective(plan: Plan, trial: optuna.Trial) -> float:
 
 def work(plan: Plan, engine: Engine, worker: int, existing: int, n_trials: int) -> None:
     """Run n_trials trials of the study in this process (a joblib worker, or the main process)."""
-    rdr.hydra_config.register()
+    rdr.commands.hydra_config.register()
     study = engine.open(plan, worker, existing)
     current: list[int] = []
 

@@ -1,0 +1,1 @@
+"""The configuration: the schema Hydra checks, the run identity, sweep grids, the reference rates."""

@@ -1,0 +1,1 @@
+"""The training loop and how a run shows its progress."""

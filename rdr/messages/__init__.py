@@ -1,0 +1,1 @@
+"""How the platform words what it prints, and the optional extras each message names."""

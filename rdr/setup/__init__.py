@@ -1,0 +1,1 @@
+"""A run's parts, checked and built from its config: validation, build, devices, loading a run back."""
