@@ -1,4 +1,4 @@
-"""The fault catalogue and the outcome rule that tests/test_faults.py applies to a tiny run (issue 23).
+"""The fault catalogue and the outcome rule that tests/test_faults.py applies to a tiny run.
 
 A fault damages a copy of a run directory (or the run while it trains: a SIGKILL at a write, a full disk); the
 copy is then rerun. The rule: the rerun gives the exact result of the undamaged run (eval.csv and train.csv

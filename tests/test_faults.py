@@ -1,4 +1,4 @@
-"""Nothing silently wrong, under any fault (issue 23): each probe of the issue on a real micro run, and a seeded
+"""Nothing silently wrong, under any fault: each probe on a real micro run, and a seeded
 fault-injection soak (tests/faults.py) whose every outcome is the exact result or a clean refusal.
 
 The reference runs are trained once for the module (one xdist worker runs it all). `RDR_SOAK=N` makes the soak
