@@ -24,7 +24,7 @@ from rdr import checkpoint, migrate
 from rdr.config import Config, actor_count, cpu_count
 from rdr.identity import RunDirectoryConflict, identity_of
 from rdr.lifecycle import skip_reason
-from rdr.rates import Rate, reference_rate
+from rdr.rates import PROCESS_START_S, SLURM_START_S, Rate, reference_rate
 from rdr.records import RESULT, RunDirectory, run_dirs_under
 from rdr.validation import resolve_device, task_config
 from rdr.wording import plural
@@ -194,20 +194,21 @@ def plan_checked(overrides: list[str], config: Config, run_dir: Path, priced: bo
     return JobPlan(tuple(overrides), directory.path, state, step, config.budget.total_steps, rate, detail, config.seed)
 
 
-def launcher_parallelism(hydra_cfg: DictConfig, jobs: int) -> tuple[str, int]:
-    """The launcher's name (with where its count comes from, on SLURM) and how many jobs it runs at once."""
+def launcher_parallelism(hydra_cfg: DictConfig, jobs: int) -> tuple[str, int, float]:
+    """The launcher's name (with where its count comes from, on SLURM), how many jobs it runs at once, and the
+    seconds each job costs outside its training loop (rdr/rates.py: 0 where jobs share a process)."""
     target = str(OmegaConf.select(hydra_cfg, "launcher._target_") or "")
     launcher = OmegaConf.select(hydra_cfg, "launcher")
-    if "joblib" in target:
+    if "joblib" in target:  # loky's workers are reused: each imports once, not once per job
         n = int(launcher.n_jobs)
-        return "joblib", cpu_count() if n <= 0 else n
+        return "joblib", cpu_count() if n <= 0 else n, 0.0
     if "Slurm" in target:  # the array's limit, and what the cluster grants, which only the user knows
         array, cluster = int(launcher.array_parallelism), OmegaConf.select(launcher, "cluster_parallelism")
         if cluster is None:
             return (f"SLURM (array_parallelism {array}; hydra.launcher.cluster_parallelism, the jobs your cluster "
-                    "runs for you at once, is not set)"), array
+                    "runs for you at once, is not set)"), array, SLURM_START_S
         return f"SLURM (the smaller of array_parallelism {array} and cluster_parallelism {cluster})", \
-            min(array, int(cluster))
+            min(array, int(cluster)), SLURM_START_S
     if "submitit" in target:
-        return "submitit (local)", int(OmegaConf.select(hydra_cfg, "sweeper.max_batch_size") or jobs)
-    return "basic", 1
+        return "submitit (local)", int(OmegaConf.select(hydra_cfg, "sweeper.max_batch_size") or jobs), PROCESS_START_S
+    return "basic", 1, 0.0

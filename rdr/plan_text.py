@@ -16,6 +16,7 @@ STATES = (NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY, REJECTED)
 REFUSED = (CONFLICT, BUSY, REJECTED)
 JOB_LINES_UP_TO = 20  # a sweep of more jobs is shown by cell
 LIST_JOBS = "hydra.sweeper.list_jobs=true"
+STARTS_SHOWN_FROM = 0.1  # the share of the wall-clock in jobs' starts from which its line names them
 
 
 def _hours(value: float | None) -> str:
@@ -81,23 +82,29 @@ def cell_lines(plans: list[JobPlan], sources: Sources) -> list[str]:
     return lines
 
 
-def wall_clock(plans: list[JobPlan], launcher: str, parallel: int) -> str:
-    """The launcher's line: jobs run `parallel` at a time, and no schedule beats the longest job or the total
-    spread evenly."""
+def wall_clock(plans: list[JobPlan], launcher: str, parallel: int, start_s: float = 0.0) -> str:
+    """The launcher's line: jobs run `parallel` at a time, each `start_s` seconds longer than its training
+    (its start, rdr/rates.py), and no schedule beats the longest job or the total spread evenly. Where the starts
+    are a noticeable share of the total (many short jobs), the line says so."""
     running = [p for p in plans if p.runs]
-    hours = [p.hours for p in running]
+    training = [p.hours for p in running]
     head = f"launcher {launcher}, {plural(parallel, 'job')} at a time: {len(running)} to run, "
-    if None in hours:
+    if None in training:
         return head + "wall-clock unknown (a job has no rate)"
     if not running:
         return head + "nothing to run"
+    hours = [h + start_s / 3600 for h in training]  # type: ignore[operator]
     at_once = min(parallel, len(running))
     wall = max(max(hours), sum(hours) / at_once)
     serial = f" ({duration(sum(hours))} one job at a time)" if at_once > 1 else ""
-    return head + f"about {duration(wall)} wall-clock{serial}"
+    share = len(running) * start_s / 3600 / sum(hours) if start_s else 0.0
+    starts = f"; {share:.0%} of it the jobs' starts, {start_s:g} s each outside training (rdr/rates.py)" \
+        if share >= STARTS_SHOWN_FROM else ""
+    return head + f"about {duration(wall)} wall-clock{serial}{starts}"
 
 
-def format_plan(plans: list[JobPlan], launcher: str, parallel: int, every_job: bool = False) -> str:
+def format_plan(plans: list[JobPlan], launcher: str, parallel: int, start_s: float = 0.0,
+                every_job: bool = False) -> str:
     """The dry run's report: jobs (or cells), sources, totals per state, the launcher's wall-clock estimate."""
     sources = Sources()
     lines = [f"dry run: {plural(len(plans), 'job')}; nothing was run and no directory was created"]
@@ -111,5 +118,5 @@ def format_plan(plans: list[JobPlan], launcher: str, parallel: int, every_job: b
             cost = f", {_hours(_total([p.cpu_hours for p in group]))} CPU-h" if state in (NEW, RESUME) else ""
             refused = ", would be refused" if state in REFUSED else ""
             lines.append(f"  {state}: {plural(len(group), 'job')}{cost}{refused}")
-    lines.append(wall_clock(plans, launcher, parallel))
+    lines.append(wall_clock(plans, launcher, parallel, start_s))
     return "\n".join(lines)

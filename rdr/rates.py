@@ -41,6 +41,13 @@ RELATIVE: dict[str, tuple[str, float]] = {
 PROXY = {"cepg": "cmaes"}
 MEASURED_TASK = "HalfCheetah-v5"  # the one task of the table: any other task borrows its rates, and says so
 
+# Seconds a job costs outside its training loop where the launcher starts each job in a process of its own: the
+# process start, imports, composing its config, building its env and agent, the final writes; on SLURM also the
+# scheduler starting it and submitit's wrapper. Medians of benchmarks/job_start.py (docs/performance.md, "A job's
+# start"). A sweep of many short jobs is mostly this; launchers that reuse one process (basic, joblib) pay it once.
+PROCESS_START_S = 2.3
+SLURM_START_S = 3.8
+
 
 @dataclass(frozen=True)
 class Rate:

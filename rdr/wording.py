@@ -49,9 +49,14 @@ def number_ranges(numbers: Iterable[int]) -> str:
 
 
 def duration(hours: float) -> str:
-    """A time span in the unit a person plans with: `40 min`, `5.2 h`, `206 days` (3 significant digits at most)."""
+    """A time span in the unit a person plans with: `40 s`, `2.5 min`, `40 min`, `5.2 h`, `206 days` (3 significant
+    digits at most; two under 10 minutes, where a sweep of short jobs is timed)."""
+    if hours < 1 / 60:
+        return f"{max(1, round(hours * 3600))} s"
+    if hours < 1 / 6:
+        return f"{hours * 60:.2g} min"
     if hours < 1:
-        return f"{max(1, round(hours * 60))} min"
+        return f"{round(hours * 60)} min"
     if hours < 48:
         return f"{hours:.3g} h"
     days = hours / 24

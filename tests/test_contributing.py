@@ -90,7 +90,7 @@ def test_every_launcher_is_priced_by_the_dry_run(option):
     rdr.hydra_config.register()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=[f"launcher={option}"], return_hydra_config=True)
-    name, parallel = launcher_parallelism(cfg.hydra, 100)
+    name, parallel, _ = launcher_parallelism(cfg.hydra, 100)
     assert name != "basic" and parallel >= 1, (
         f"rdr/plan.py launcher_parallelism does not know conf/launcher/{option}.yaml's launcher "
         f"({cfg.hydra.launcher._target_}): the dry run would price its sweep as one job at a time")

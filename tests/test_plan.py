@@ -111,9 +111,12 @@ def test_dry_run_of_a_slurm_sweep_reports_each_job_and_creates_nothing(sweep_dir
     assert "[1]" in line(1) and "[1]" in line(2)
     for state in ("new: 1 job", "resume: 1 job", "completed: 1 job", "conflicting config: 1 job, would"):
         assert f"  {state}" in out
-    wall = duration(400 * per_step / completed["torch_threads"])
+    training = 400 * per_step / completed["torch_threads"]
+    wall = duration(training + 2 * rates.SLURM_START_S / 3600)  # two jobs one after the other, each started
+    share = 2 * rates.SLURM_START_S / 3600 / (training + 2 * rates.SLURM_START_S / 3600)
     assert out.endswith("launcher SLURM (the smaller of array_parallelism 64 and cluster_parallelism 1), 1 job at a "
-                        f"time: 2 to run, about {wall} wall-clock\n")
+                        f"time: 2 to run, about {wall} wall-clock; {share:.0%} of it the jobs' starts, "
+                        f"{rates.SLURM_START_S:g} s each outside training (rdr/rates.py)\n")
 
 
 SHAPED_JOBS = [  # (job overrides) as a sweep gives them; the first two share a shape
@@ -180,11 +183,29 @@ def test_totals_and_the_launchers_wall_clock(tmp_path):
                         "time)")  # the 2 h job
     unknown = plan_text.format_plan([plan.JobPlan(("x=1",), tmp_path, "new", 0, 10, None)], "basic", 1)
     assert "[no rate known]" in unknown and "wall-clock unknown (a job has no rate)" in unknown
+    # each job also starts, 900 s: 1.25, 2.25 and 0.75 h; the longest (2.25 h) beats 4.25 h over 2 at once;
+    # 0.75 h of the 4.25 in starts
+    assert plan_text.wall_clock(plans, "slurm", 2, 900.0).endswith(
+        "about 2.25 h wall-clock (4.25 h one job at a time); 18% of it the jobs' starts, 900 s each outside "
+        "training (rdr/rates.py)")
+    assert plan_text.wall_clock(plans, "slurm", 1, 60.0).endswith("about 3.55 h wall-clock")  # 1% starts: unnamed
+
+
+def test_a_sweep_of_many_short_jobs_is_mostly_their_starts():
+    """200 jobs of 300 env steps at 60 steps/s (5 s of training each), 3.8 s to start each, 2 at a time:
+    200 x 8.8 s / 2 = 880 s, 3.8 / 8.8 = 43% of it starts; 20 of them: 88 s, 1.5 min."""
+    jobs = [plan.JobPlan(("x=1",), Path("/r"), "new", 0, 300, rates.Rate(60.0, 1, "r")) for _ in range(200)]
+    starts = "; 43% of it the jobs' starts, 3.8 s each outside training (rdr/rates.py)"
+    assert plan_text.wall_clock(jobs, "slurm", 2, 3.8).endswith(
+        f"200 to run, about 15 min wall-clock (29 min one job at a time){starts}")
+    assert plan_text.wall_clock(jobs[:20], "slurm", 2, 3.8).endswith(
+        f"20 to run, about 1.5 min wall-clock (2.9 min one job at a time){starts}")
+    assert plan_text.wall_clock(jobs, "slurm", 2, 0.0).endswith("about 8.3 min wall-clock (17 min one job at a time)")
 
 
 def test_durations_read_in_minutes_hours_or_days_and_seeds_as_ranges():
-    assert [duration(h) for h in (0.001, 0.5, 5.24, 47, 4950, 4950 / 64, 30_000)] == \
-        ["1 min", "30 min", "5.24 h", "47 h", "206 days", "3.22 days", "1,250 days"]
+    assert [duration(h) for h in (0.0001, 0.001, 0.0408, 0.5, 5.24, 47, 4950, 4950 / 64, 30_000)] == \
+        ["1 s", "4 s", "2.4 min", "30 min", "5.24 h", "47 h", "206 days", "3.22 days", "1,250 days"]
     assert [number_ranges(s) for s in ([0, 1, 2, 3, 4], [4, 0, 1, 2, 5], [3])] == ["0-4", "0-2, 4-5", "3"]
 
 
@@ -214,15 +235,16 @@ def test_launcher_parallelism_comes_from_the_launcher_config():
     from rdr.config import cpu_count
 
     cores = cpu_count()
-    for launcher, expected in [(None, ("basic", 1)), ("local", ("joblib", cores)),
-                               ("submitit_local", ("submitit (local)", cores))]:
+    for launcher, expected in [(None, ("basic", 1, 0.0)), ("local", ("joblib", cores, 0.0)),
+                               ("submitit_local", ("submitit (local)", cores, rates.PROCESS_START_S))]:
         cfg = compose_job(*([f"launcher={launcher}"] if launcher else []))
         assert plan.launcher_parallelism(cfg.hydra, 100) == expected
-    name, n = plan.launcher_parallelism(compose_job("launcher=slurm").hydra, 100)
+    name, n, start_s = plan.launcher_parallelism(compose_job("launcher=slurm").hydra, 100)
     assert n == 64 and "cluster_parallelism, the jobs your cluster runs for you at once, is not set" in name
+    assert start_s == rates.SLURM_START_S
     cfg = compose_job("launcher=slurm", "hydra.launcher.cluster_parallelism=40")
     assert plan.launcher_parallelism(cfg.hydra, 100) == (
-        "SLURM (the smaller of array_parallelism 64 and cluster_parallelism 40)", 40)
+        "SLURM (the smaller of array_parallelism 64 and cluster_parallelism 40)", 40, rates.SLURM_START_S)
 
 
 def test_a_locked_run_directory_reads_as_running_now(tmp_path):
