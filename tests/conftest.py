@@ -9,6 +9,7 @@ if os.environ.get("RDR_TEST_CUDA") != "1":
 
 import pytest
 from helpers import TINY, compose_config
+from slurm_cluster import slurm_cluster  # noqa: F401 (the SLURM tests' fixture, for every module that marks it)
 
 
 @pytest.fixture

@@ -24,9 +24,11 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from slurm_cluster import skip_without_cluster
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = [pytest.mark.slurm, pytest.mark.xdist_group("slurm")]
+pytestmark = [pytest.mark.slurm, pytest.mark.xdist_group("slurm"), pytest.mark.usefixtures("slurm_cluster")]
+skip_without_cluster()
 
 # TD3 on 2DNav-v1 with tiny networks and 50-step episodes: 1000 steps in seconds, checkpoints every 250 steps.
 RUN = ["algo=td3", "beta=0", "env=nav2d_v1", "env.max_episode_steps=50", "algo.hidden=[8]", "algo.batch_size=8",
@@ -42,46 +44,6 @@ LAUNCHER = ["launcher=slurm", "hydra.launcher.partition=debug", "hydra.launcher.
 ONE_MINUTE = ["hydra.launcher.timeout_min=1", "hydra.launcher.signal_delay_s=1"]
 SWEEP_TIMEOUT_S = 420
 TIMING = ["wall_time_s", "env_steps_per_s"]
-
-
-def sinfo() -> str | None:
-    """The state of the cluster's node `localhost`, or None if no cluster answers within 5 s (sinfo retries for
-    9 s when no controller runs)."""
-    try:
-        done = subprocess.run(["sinfo", "-h", "-n", "localhost", "-o", "%T"], capture_output=True, text=True,
-                              timeout=5)
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return done.stdout.strip() or None if done.returncode == 0 else None
-
-
-NODE = sinfo()
-NO_CLUSTER = ("no SLURM cluster with a node `localhost` answers (sinfo); start one with "
-              "`sudo scripts/slurm_cluster.sh start` (and `... stop` after)")
-if NODE is None and os.environ.get("CI") != "true":
-    pytest.skip(NO_CLUSTER, allow_module_level=True)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def cluster():
-    if NODE is None:  # under CI=true: .ci/run starts the cluster, so its absence is a failure
-        pytest.fail(f"CI=true: {NO_CLUSTER}", pytrace=False)
-    stop = threading.Event()
-    releaser = threading.Thread(target=release_requeued_jobs, args=(stop,), daemon=True)
-    releaser.start()
-    yield NODE
-    stop.set()
-    releaser.join(timeout=10)
-
-
-def release_requeued_jobs(stop: threading.Event) -> None:
-    """SLURM holds a requeued job for 120 s (its begin time); release the tests' jobs at once."""
-    while not stop.wait(1.0):
-        listed = subprocess.run(["squeue", "-h", "-t", "PD", "-o", "%i|%r|%j"], capture_output=True, text=True)
-        for line in listed.stdout.splitlines():
-            job, reason, name = line.split("|")
-            if reason == "BeginTime" and name == "launch":
-                subprocess.run(["scontrol", "update", f"JobId={job}", "StartTime=now"], capture_output=True)
 
 
 class Sweep:
