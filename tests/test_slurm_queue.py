@@ -2,10 +2,13 @@
 
 Every job completes; the watchdog asks squeue once per poll, one call naming only the array whatever the job count
 (counted by a `squeue` on the sweep's PATH that logs each call, then runs the real one); the dry run's wall-clock
-for the sweep is within 2x of the measured one, priced from the reference table before the sweep and from the
-completed runs after it (both add each job's start, rdr/rates.py SLURM_START_S).
+for the same jobs, priced from the completed runs as a dry run is once a run root holds runs of their kind, is
+within 2x of the measured one: their training is a fraction of a second, so that is the check of each job's start
+(rdr/rates.py SLURM_START_S). The dry run before the sweep, priced from the reference table, is printed, not
+checked: its rate is HalfCheetah's 256-wide TD3 (borrowed for 2DNav, tagged `*`), far slower than these 8-unit
+networks train, so how near it comes depends on the machine's load (docs/reliability.md, "A full queue").
 
-The default is 30 jobs, about a minute and a half on a 2-core machine; `RDR_QUEUE=200 pytest
+The default is 30 jobs, about two minutes on a 2-core machine; `RDR_QUEUE=200 pytest
 tests/test_slurm_queue.py -n 0 -s` runs 200 (a quarter of an hour) and prints the figures of docs/reliability.md.
 Without a cluster the test skips, and fails under CI=true (tests/slurm_cluster.py).
 """
@@ -87,5 +90,4 @@ def test_a_full_queue_completes_with_one_squeue_call_per_poll_within_2x_of_the_d
     print(f"\n{JOBS} jobs, 2 at a time: {wall:.0f} s; dry run before {before:.0f} s ({wall / before:.2f}x), after "
           f"{after:.0f} s ({wall / after:.2f}x); {len(polls)} squeue calls over {times[-1] - times[0]:.0f} s with "
           f"poll_s={POLL_S:g}, each --jobs={array}")
-    for estimate in (before, after):
-        assert estimate / 2 <= wall <= 2 * estimate, (wall, before, after)
+    assert after / 2 <= wall <= 2 * after, (wall, after)
