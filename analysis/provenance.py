@@ -16,6 +16,7 @@ from analysis.runs import Run
 from rdr.config.rates import reference_rate
 from rdr.storage.attempts import recorded
 from rdr.storage.records import RESULT, read_record
+from rdr.storage.run_record import Attempt, RunRecord
 
 PAPER_STEPS = 1_000_000
 """The paper's protocol: 1M environment steps per run (Section IV.A)."""
@@ -36,20 +37,20 @@ class Provenance:
     """The dry run's reference estimate for the steps the same attempts trained; None when one has no rate."""
 
 
-def _threads(record: dict, attempt: dict) -> int:
+def _threads(record: RunRecord, attempt: Attempt) -> int:
     """The threads an attempt ran with: the config's count where it names one (older records stored torch's
     thread count before the config's was applied), else what the attempt recorded."""
-    configured = (record.get("config") or {}).get("threads")
+    configured = (record.config or {}).get("threads")
     if isinstance(configured, int) and configured > 0:
         return configured
-    return int(attempt.get("torch_threads") or 1)
+    return int(attempt.torch_threads or 1)
 
 
-def _machine(record: dict, attempt: dict) -> str:
-    host = attempt.get("hostname") or record.get("hostname")
+def _machine(record: RunRecord, attempt: Attempt) -> str:
+    host = attempt.hostname or record.hostname
     if host is None:
         return "not recorded"
-    return f"{host} ({record.get('platform')}, Python {record.get('python')})"
+    return f"{host} ({record.platform}, Python {record.python})"
 
 
 def provenance(runs: Sequence[Run]) -> Provenance:
@@ -61,15 +62,15 @@ def provenance(runs: Sequence[Run]) -> Provenance:
     estimate: float | None = 0.0
     for run in runs:
         record = read_record(run.path / RESULT)
-        commits[(record.get("git_commit"), bool(record.get("git_dirty")))] += 1
-        versions[", ".join(f"{k} {v}" for k, v in sorted((record.get("versions") or {}).items()))] += 1
+        commits[(record.git_commit, bool(record.git_dirty))] += 1
+        versions[", ".join(f"{k} {v}" for k, v in sorted((record.versions or {}).items()))] += 1
         for attempt in recorded(record):
             attempts += 1
-            slurm += bool(attempt.get("slurm"))
+            slurm += bool(attempt.slurm)
             machines[_machine(record, attempt)] += 1
-            seconds += float(attempt.get("wall_time_s") or 0.0) * _threads(record, attempt)
+            seconds += float(attempt.wall_time_s or 0.0) * _threads(record, attempt)
             rate = reference_rate(run.algo, run.n_actors, _threads(record, attempt))
-            trained = int(attempt.get("steps") or 0) - int(attempt.get("start_step") or 0)
+            trained = int(attempt.steps or 0) - int(attempt.start_step or 0)
             estimate = None if rate is None or estimate is None else \
                 estimate + trained / rate.steps_per_s / 3600 * rate.threads
     return Provenance(commits, versions, machines, slurm, attempts, seconds / 3600, estimate)

@@ -134,10 +134,8 @@ def load_runs(roots: Sequence[str | Path], stale_after_s: float = 1800.0, now: f
 
 
 def _load_run(path: Path, stale_after_s: float, now: float, flagged: list[str]) -> Run:
-    result = read_record(path / RESULT)
-    status = str(result["status"])
-    if status not in STATUSES:
-        raise ValueError(f"unknown status {status!r}")
+    result = read_record(path / RESULT)  # refused unless its status is one of STATUSES
+    status = str(result.status)
     if status == Status.COMPLETED:
         damaged = completed_run_problems(path, result, only=LOGS)  # what the analysis reads
         if damaged:
@@ -147,27 +145,27 @@ def _load_run(path: Path, stale_after_s: float, now: float, flagged: list[str]) 
         raise FileNotFoundError("eval.csv missing in a completed run")
     if status == Status.RUNNING and now - _last_write(path) > stale_after_s:
         status = Status.INTERRUPTED.value
-    budget = dict(result.get("config", {}).get("budget", {}))
-    total_steps = int(result["total_steps"])
+    budget = dict((result.config or {}).get("budget", {}))
+    total_steps = int(result.total_steps)
     final_return = None
     if status == Status.COMPLETED:
-        final_return = _final_return(path, result.get("final_return"), evals, total_steps, budget, flagged)
+        final_return = _final_return(path, result.final_return, evals, total_steps, budget, flagged)
         if not math.isfinite(final_return):
             raise ValueError(f"completed run without a finite final return ({final_return})")
     return Run(
         path=path,
         status=status,
-        algo=str(result["algo"]),
-        env=str(result["env"]),
-        beta=float(result["beta"]),
-        n_actors=int(result["n_actors"]),
-        seed=int(result["seed"]),
-        steps=int(result["steps"]),
+        algo=str(result.algo),
+        env=str(result.env),
+        beta=float(result.beta),
+        n_actors=int(result.n_actors),
+        seed=int(result.seed),
+        steps=int(result.steps),
         total_steps=total_steps,
         budget=budget,
         final_return=final_return,
-        error=result.get("error"),
-        identity=flat_identity(result["identity"]),
+        error=result.error,
+        identity=flat_identity(result.identity),
         evals=evals,
     )
 

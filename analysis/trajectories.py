@@ -27,8 +27,8 @@ from analysis.figures import save_figure
 from analysis.grids import env_label, method_label
 from analysis.layout import new_figure
 from analysis.runs import find_run_dirs
-from rdr.storage.digests import FILES_KEY, NotAsWritten, completed_run_problems, read_npz
-from rdr.storage.records import RESULT, read_json
+from rdr.storage.digests import NotAsWritten, completed_run_problems, read_npz
+from rdr.storage.records import RESULT, read_record
 
 FORMAT_VERSION = 1  # of rdr/recording/trajectory_log.py's files
 TRAJECTORY_DIR = "trajectories"
@@ -79,9 +79,9 @@ def load_run(run_dir: Path, step: int | None = None) -> RunTrajectories:
         step = steps[-1]
     elif step not in steps:
         raise FileNotFoundError(f"{run_dir} has no trajectories at step {step}; recorded: {steps}")
-    result = read_json(run_dir / RESULT)
-    if result.get("status") == "completed":  # a vouched file deleted would silently make an earlier step the latest
-        vouched = [name for name in result.get(FILES_KEY) or {} if name.startswith(f"{TRAJECTORY_DIR}/")]
+    result = read_record(run_dir / RESULT)
+    if result.status == "completed":  # a vouched file deleted would silently make an earlier step the latest
+        vouched = [name for name in result.files or {} if name.startswith(f"{TRAJECTORY_DIR}/")]
         damaged = completed_run_problems(run_dir, result, only=vouched) if vouched else []
         if damaged:
             raise NotAsWritten(damaged[0])
@@ -89,8 +89,8 @@ def load_run(run_dir: Path, step: int | None = None) -> RunTrajectories:
     if int(npz["format"]) != FORMAT_VERSION:
         raise ValueError(f"{run_dir}: trajectory format {int(npz['format'])}, this code reads {FORMAT_VERSION}")
     return RunTrajectories(
-        path=run_dir, algo=str(result["algo"]), env=str(result["env"]), beta=float(result["beta"]),
-        n_actors=int(result["n_actors"]), seed=int(result["seed"]), step=int(npz["step"]),
+        path=run_dir, algo=str(result.algo), env=str(result.env), beta=float(result.beta),
+        n_actors=int(result.n_actors), seed=int(result.seed), step=int(npz["step"]),
         positions=npz["positions"], lengths=npz["lengths"], returns=npz["returns"],
         labels=[str(s) for s in npz["labels"]], geometry=json.loads(str(npz["geometry"])),
     )

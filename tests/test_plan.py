@@ -25,6 +25,7 @@ from rdr.config.identity import RunDirectoryConflict
 from rdr.messages.wording import duration, number_ranges
 from rdr.storage import checkpoint
 from rdr.storage.records import RunDirectory
+from rdr.storage.run_record import RunRecord, as_record
 
 DRY = "hydra.sweeper.dry_run=true"
 SEGMENT = "algo.batch_size=8,algo.hidden=[8],env.max_episode_steps=50"  # Hydra's override_dirname of the extras
@@ -249,7 +250,8 @@ def test_diverged_runs_and_retry_are_planned_as_a_rerun_decides_them(sweep_dir, 
     record = json.loads((run_dir(sweep_dir, 0) / "result.json").read_text())
     identity = record["identity"]
     diverged = RunDirectory(tmp_path)
-    diverged.write_result({**record, "status": "diverged", "steps": 200, "error": "Diverged: critic_loss nan"})
+    diverged.write_result(as_record({**record, "status": "diverged", "steps": 200,
+                                     "error": "Diverged: critic_loss nan"}))
     assert plan.job_state(diverged, identity)[:2] == (plan.DIVERGED, 200)
     assert plan.job_state(diverged, identity, "diverged")[:2] == (plan.NEW, 0)  # no checkpoint to resume from
     interrupted = RunDirectory(run_dir(sweep_dir, 1))
@@ -279,12 +281,24 @@ def test_completed_runs_price_only_jobs_of_their_algorithm_task_and_thread_count
                                f"{sweep_dir}"
     two = plan.plan_job([], compose_job(*[o for o in job(sweep_dir, 2) if o != "threads=1"], "threads=2"))
     assert two.rate.source == "reference: td3, 2 threads"
-    # each attempt counts at its own thread count; a record from before attempts were kept, at its top level
-    resumed = {"attempts": [{"torch_threads": 1, "start_step": 0, "steps": 150, "wall_time_s": 10.0},
-                            {"torch_threads": 2, "start_step": 100, "steps": 300, "wall_time_s": 5.0},
-                            {"torch_threads": 2, "start_step": 300, "steps": 300, "wall_time_s": 0.0}]}
+    # each attempt counts at its own thread count; a record from before attempts were kept, as its one attempt
+    resumed = completed_record(attempts=[attempt(torch_threads=1, start_step=0, steps=150, wall_time_s=10.0),
+                                         attempt(torch_threads=2, start_step=100, steps=300, wall_time_s=5.0),
+                                         attempt(torch_threads=2, start_step=300, steps=300, wall_time_s=0.0)])
     assert plan.rates_by_threads(resumed) == {1: 15.0, 2: 40.0}
-    assert plan.rates_by_threads({"env_steps_per_s": 12.5, "torch_threads": 2}) == {2: 12.5}
+    old = completed_record(steps=125, wall_time_s=10.0, env_steps_per_s=12.5, torch_threads=2)
+    assert plan.rates_by_threads(old) == {2: 12.5}
+
+
+def completed_record(**keys) -> RunRecord:
+    """A completed record that holds only `keys` of those rates_by_threads reads (null elsewhere)."""
+    return as_record({"status": "completed", **keys})
+
+
+def attempt(**keys) -> dict:
+    """An entry of a record's attempts that holds only `keys` of those rates_by_threads reads."""
+    return {"started_at": None, "hostname": None, "slurm": None, "torch_threads": None, "finished_at": None,
+            "status": "completed", "start_step": 0, "steps": 0, "wall_time_s": None, "env_steps_per_s": None, **keys}
 
 
 def test_a_run_records_the_threads_it_ran_with_not_torchs_default(tmp_path):
@@ -301,10 +315,12 @@ def test_a_run_records_the_threads_it_ran_with_not_torchs_default(tmp_path):
 def test_a_record_written_with_torchs_default_is_priced_at_its_configured_threads():
     """Records written before the run applied `threads` ahead of recording it: a threads=1 run said 2."""
     old = {"config": {"threads": 1}, "torch_threads": 2,
-           "attempts": [{"torch_threads": 2, "start_step": 0, "steps": 100, "wall_time_s": 10.0}]}
-    assert plan.rates_by_threads(old) == {1: 10.0}
-    assert plan.rates_by_threads({**old, "attempts": []}) == {}  # no rate at the top level either
-    assert plan.rates_by_threads({"config": {"threads": None}, "env_steps_per_s": 5.0, "torch_threads": 2}) == {2: 5.0}
+           "attempts": [attempt(torch_threads=2, start_step=0, steps=100, wall_time_s=10.0)]}
+    assert plan.rates_by_threads(completed_record(**old)) == {1: 10.0}
+    assert plan.rates_by_threads(completed_record(**{**old, "attempts": []})) == {}  # no rate at the top level either
+    legacy = completed_record(config={"threads": None}, steps=50, wall_time_s=10.0, env_steps_per_s=5.0,
+                              torch_threads=2)
+    assert plan.rates_by_threads(legacy) == {2: 5.0}
 
 
 def test_a_slurm_sweep_may_ask_for_cuda_from_a_machine_without_one_and_plans_it_as_run_would(sweep_dir):

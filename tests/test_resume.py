@@ -237,17 +237,20 @@ def test_non_finite_loss_stops_the_run_as_diverged(tiny, tmp_path, monkeypatch):
 
 def test_a_record_written_before_attempts_were_kept_reads_as_its_last_attempt():
     from rdr.storage import attempts
+    from rdr.storage.run_record import Status, as_record
 
     old = {"status": "running", "started_at": "2026-12-01T00:00:00+00:00", "finished_at": None, "steps": 300,
-           "wall_time_s": None, "env_steps_per_s": None, "resumed_from": {"step": 200}, "hostname": "node7",
-           "slurm": {"job_id": "5"}, "torch_threads": 2, "identity": {}}
-    record = {"started_at": "2026-12-02T00:00:00+00:00", "hostname": "node8", "slurm": None, "torch_threads": 1}
-    attempts.begin(record, old, start_step=200)
-    assert record["restarts"] == 1
-    assert record["attempts"][0] == {"started_at": old["started_at"], "hostname": "node7", "slurm": {"job_id": "5"},
-                                     "torch_threads": 2, "finished_at": None, "status": "lost", "error": None,
-                                     "start_step": 200, "steps": 300, "wall_time_s": None, "env_steps_per_s": None}
-    record.update(status="completed", steps=500, finished_at="2026-12-02T01:00:00+00:00")
+           "wall_time_s": None, "env_steps_per_s": None, "hostname": "node7", "slurm": {"job_id": "5"},
+           "torch_threads": 2, "identity": {}, "resumed_from": {"file": "checkpoint.pt", "step": 200, "rejected": []}}
+    record = as_record({"status": "running", "started_at": "2026-12-02T00:00:00+00:00", "hostname": "node8",
+                        "slurm": None, "torch_threads": 1})
+    attempts.begin(record, as_record(old), start_step=200)
+    assert record.restarts == 1
+    assert record.attempts[0].to_json() == {
+        "started_at": old["started_at"], "hostname": "node7", "slurm": {"job_id": "5"}, "torch_threads": 2,
+        "finished_at": None, "status": "lost", "error": None, "start_step": 200, "steps": 300, "wall_time_s": None,
+        "env_steps_per_s": None}
+    record.end(Status.COMPLETED, 500, "2026-12-02T01:00:00+00:00")
     attempts.close(record, 100.0)
-    assert record["attempts"][1]["env_steps_per_s"] == 3.0 and record["attempts"][1]["status"] == "completed"
-    assert (record["wall_time_s"], record["env_steps_per_s"]) == (100.0, 3.0)  # the old attempt has no wall time
+    assert record.attempts[1].env_steps_per_s == 3.0 and record.attempts[1].status == "completed"
+    assert (record.wall_time_s, record.env_steps_per_s) == (100.0, 3.0)  # the old attempt has no wall time

@@ -192,7 +192,8 @@ def fake_run(path, data, beta, env="nav2d_v1", algo="darc", seed=0):
     path.mkdir(parents=True)
     n_actors = len(data["labels"]) - 1
     (path / "result.json").write_text(json.dumps({"algo": algo, "env": env, "beta": beta, "n_actors": n_actors,
-                                                  "seed": seed, "status": "completed"}))
+                                                  "seed": seed, "status": "completed", "final_return": None,
+                                                  "steps": 0, "total_steps": 0, "identity": {}}))
     save_trajectories(trajectory_file(path, int(data["step"])), data)
     return path
 

@@ -11,7 +11,6 @@ table (rdr/config/rates.py); each line says which.
 from __future__ import annotations
 
 import fcntl
-import json
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,7 +26,8 @@ from rdr.messages.wording import plural
 from rdr.run.lifecycle import skip_reason
 from rdr.setup.validation import resolve_device, task_config
 from rdr.storage import checkpoint, migrate
-from rdr.storage.records import RESULT, RunDirectory, run_dirs_under
+from rdr.storage.records import RESULT, RunDirectory, read_record, run_dirs_under
+from rdr.storage.run_record import RunRecord, Status
 
 NEW, RESUME, COMPLETED, DIVERGED, CONFLICT, BUSY, REJECTED = (
     "new", "resume", "completed", "diverged (skipped)", "conflicting config", "running now", "checkpoint rejected")
@@ -107,9 +107,9 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
     if is_busy(directory.path):
         return BUSY, 0, "another process trains in it; this job would be refused"
     if skip_reason(stored, retry):
-        state = COMPLETED if stored.get("status") == "completed" else DIVERGED
+        state = COMPLETED if stored.status == Status.COMPLETED else DIVERGED
         detail = "" if state == COMPLETED else "rerun with retry=diverged or retry=restart to train it"
-        return state, int(stored.get("steps") or 0), detail
+        return state, int(stored.steps or 0), detail
     if retry == "restart":
         return NEW, 0, "retry=restart: starts again from step 0" if stored is not None else ""
     if directory.checkpoint_path.exists() or directory.previous_checkpoint_path.exists():
@@ -119,7 +119,7 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
         fallback = f"{rejected[0]}: falls back to {usable.path.name}" if rejected else ""
         return RESUME, usable.step, fallback
     if stored is not None:
-        return NEW, 0, f"restarts: the last attempt ended {stored.get('status')} without a checkpoint"
+        return NEW, 0, f"restarts: the last attempt ended {stored.status} without a checkpoint"
     return NEW, 0, ""
 
 
@@ -127,15 +127,15 @@ def job_state(directory: RunDirectory, identity: dict, retry: str | None = None)
 def measured_rates(run_root: Path) -> dict[tuple[str, str, int, int], Rate]:
     """Median env steps/s of the completed runs under run_root, per (algorithm, task, actor count, torch threads):
     each run's env steps over its training wall time, per thread count its attempts used (rdr/storage/attempts.py; a
-    record without attempts counts as one, at its top-level rate)."""
+    record written before attempts were kept reads as one)."""
     found: dict[tuple[str, str, int, int], list[float]] = {}
     for path in (folder / RESULT for folder in run_dirs_under([run_root])):
         try:
-            result = json.loads(path.read_text())
-            if result.get("status") != "completed":
+            result = read_record(path)
+            if result.status != Status.COMPLETED:
                 continue
             for threads, rate in rates_by_threads(result).items():
-                found.setdefault((result["algo"], result["env"], int(result["n_actors"]), threads), []).append(rate)
+                found.setdefault((result.algo, result.env, int(result.n_actors), threads), []).append(rate)
         except (OSError, ValueError, KeyError, TypeError):
             continue
     return {key: Rate(statistics.median(runs), key[3], f"measured: median of {plural(len(runs), 'completed run')} "
@@ -143,27 +143,25 @@ def measured_rates(run_root: Path) -> dict[tuple[str, str, int, int], Rate]:
             for key, runs in found.items()}
 
 
-def recorded_threads(result: dict, recorded: int | None) -> int:
+def recorded_threads(result: RunRecord, recorded: int | None) -> int:
     """The torch threads a run's attempt ran with: its stored config's `threads` where that is set, else the
     `torch_threads` it recorded. Records written before the run applied `threads` ahead of recording it hold torch's
     default there (a threads=1 run on two cores says 2), so where the two differ the config is right."""
-    configured = (result.get("config") or {}).get("threads")
+    configured = (result.config or {}).get("threads")
     return int(configured or recorded or 1)
 
 
-def rates_by_threads(result: dict) -> dict[int, float]:
+def rates_by_threads(result: RunRecord) -> dict[int, float]:
     """{torch threads: env steps/s} of one completed run: per thread count, the steps its attempts ran over
-    their wall time; a record written before attempts were kept gives its top-level rate."""
-    attempts = [a for a in result.get("attempts") or () if a.get("wall_time_s")]
-    if not attempts:
-        rate = result.get("env_steps_per_s")
-        return {recorded_threads(result, result.get("torch_threads")): float(rate)} if rate else {}
+    their wall time (a record written before attempts were kept: its one attempt, rdr.storage.run_record.migrated)."""
     steps: dict[int, float] = {}
     walls: dict[int, float] = {}
-    for a in attempts:
-        threads = recorded_threads(result, a.get("torch_threads"))
-        steps[threads] = steps.get(threads, 0) + a["steps"] - (a.get("start_step") or 0)
-        walls[threads] = walls.get(threads, 0) + a["wall_time_s"]
+    for a in result.attempts or ():
+        if not a.wall_time_s:
+            continue
+        threads = recorded_threads(result, a.torch_threads)
+        steps[threads] = steps.get(threads, 0) + a.steps - (a.start_step or 0)
+        walls[threads] = walls.get(threads, 0) + a.wall_time_s
     return {t: steps[t] / walls[t] for t in steps if steps[t] > 0}
 
 

@@ -575,7 +575,7 @@ def backfill(cfg: Config, run_dir: Path, final_return: float | None) -> dict[str
     return sent
 
 
-def skip_notice(cfg: Config, run_dir: Path, status: str) -> str:
+def skip_notice(cfg: Config, run_dir: Path, status: Status) -> str:
     """For a completed run a launch skips: a line naming the selected backends that lack its rows (it finished
     before they were added) and the command that sends them; "" when none does, or the run did not complete."""
     if status != Status.COMPLETED or not selected(cfg):

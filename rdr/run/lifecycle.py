@@ -43,7 +43,7 @@ from rdr.setup import devices
 from rdr.setup.validation import ConfigError, task_config, validate
 from rdr.storage import attempts, checkpoint, digests, migrate
 from rdr.storage.records import RunDirectory, provenance
-from rdr.storage.run_record import Status
+from rdr.storage.run_record import ResumedFrom, RunRecord, Status
 
 
 class StopRun(Exception):
@@ -166,13 +166,13 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
             skipped = skip_reason(stored, config.retry)
             if skipped:
                 directory.discard_hydra_files()
-                damaged = digests.completed_run_problems(directory.path, stored) if stored["status"] == "completed" \
+                damaged = digests.completed_run_problems(directory.path, stored) if stored.status == "completed" \
                     else []
                 print(f"skipped: {directory.path} {skipped}"
-                      + tracking.skip_notice(config, directory.path, stored.get("status")))
+                      + tracking.skip_notice(config, directory.path, stored.status))
                 for line in damaged:
                     print(f"warning: {line}", file=sys.stderr)
-                return stored["final_return"] if stored.get("status") == "completed" else math.nan
+                return stored.final_return if stored.status == "completed" else math.nan
             with devices.placed(device, config.jobs_per_gpu) as placed:
                 if config.threads is not None:  # before result.json records the threads the run uses
                     torch.set_num_threads(config.threads)
@@ -194,16 +194,16 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
         raise StorageFailed(_storage_message(directory, err, None)) from None
 
 
-def skip_reason(stored: dict | None, retry: str | None) -> str | None:
+def skip_reason(stored: RunRecord | None, retry: str | None) -> str | None:
     """Why a rerun leaves the run alone: it completed (never trained again), or it diverged and no retry
     was asked for."""
     if stored is None:
         return None
-    if stored.get("status") == Status.COMPLETED:
-        final = stored["final_return"]
+    if stored.status == Status.COMPLETED:
+        final = stored.final_return
         return f"already completed (final return {final:.3f})" if final is not None else "already completed"
-    if stored.get("status") == Status.DIVERGED and retry is None:
-        return (f"diverged ({stored.get('error')}); rerun with retry=diverged to resume it from its last good "
+    if stored.status == Status.DIVERGED and retry is None:
+        return (f"diverged ({stored.error}); rerun with retry=diverged to resume it from its last good "
                 "checkpoint, or retry=restart to start it again from step 0")
     return None
 
@@ -215,19 +215,19 @@ def seed_everything(seed: int) -> None:
 
 
 def _record(cfg: Config, n_actors: int, device: torch.device, identity: dict,
-            found: checkpoint.Verified | None, directory: RunDirectory) -> dict:
+            found: checkpoint.Verified | None, directory: RunDirectory) -> RunRecord:
     """result.json of a run that starts (or resumes) now: status running."""
-    record = {"status": Status.RUNNING, "algo": cfg.algo.name, "env": cfg.env.name, "beta": cfg.beta,
-              "n_actors": n_actors, "seed": cfg.seed, "sweep": cfg.sweep, "budget": cfg.budget.name,
-              "final_return": None, "steps": 0, "total_steps": cfg.budget.total_steps, "wall_time_s": None,
-              "env_steps_per_s": None, "error": None, "traceback": None, "device": str(device),
-              "torch_threads": torch.get_num_threads(), **provenance(), "started_at": _now(), "finished_at": None,
-              "identity": identity, "config": OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)}
+    record = RunRecord(status=Status.RUNNING, algo=cfg.algo.name, env=cfg.env.name, beta=cfg.beta,
+                       n_actors=n_actors, seed=cfg.seed, sweep=cfg.sweep, budget=cfg.budget.name,
+                       final_return=None, steps=0, total_steps=cfg.budget.total_steps, wall_time_s=None,
+                       env_steps_per_s=None, error=None, traceback=None, device=str(device),
+                       torch_threads=torch.get_num_threads(), **provenance(), started_at=_now(), finished_at=None,
+                       identity=identity, config=OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True))
     if found is not None:
         logs = checkpoint.logs_of(found.state)
         repaired = [] if logs is None else digests.log_repairs(directory.path, logs, found.step, found.path.name)
-        record["resumed_from"] = {"file": found.path.name, "step": found.step, "rejected": found.rejected,
-                                  "repaired": repaired}
+        record.resumed_from = ResumedFrom(file=found.path.name, step=found.step, rejected=found.rejected,
+                                          repaired=repaired)
     return record
 
 
@@ -248,7 +248,7 @@ def _restore(build: Callable[[], Trainer], found: checkpoint.Verified) -> Traine
     return trainer
 
 
-def _resume(directory: RunDirectory, found: checkpoint.Verified | None, record: dict) -> None:
+def _resume(directory: RunDirectory, found: checkpoint.Verified | None, record: RunRecord) -> None:
     """Put the logs to the restored checkpoint's step (from its copy of them; a checkpoint written before
     checkpoints carried one: trimmed); without a checkpoint, clear what an earlier attempt left (retry=restart,
     or the files of a save that never committed)."""
@@ -265,7 +265,7 @@ def _resume(directory: RunDirectory, found: checkpoint.Verified | None, record: 
             csv_log.trim_after(found.step)
         else:
             csv_log.restore(logs.get(csv_log.name, b""))
-    for line in found.rejected + record["resumed_from"]["repaired"]:
+    for line in found.rejected + record.resumed_from.repaired:
         print(f"warning: {line}", file=sys.stderr)
     fallback = f" (the previous good checkpoint, {found.path.name}; logs trimmed to it)"
     print(f"resuming {directory.path} from step {found.step}"
@@ -278,7 +278,7 @@ class StorageFailed(RuntimeError, CompactHydraException):
 
 
 def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict,
-              stored: dict | None, found: checkpoint.Verified | None,
+              stored: RunRecord | None, found: checkpoint.Verified | None,
               trainer: Trainer | Callable[[], Trainer]) -> float:
     """Train the run to its budget (`trainer`: restored from `found`, or a factory of a fresh one) and record how it
     ended."""
@@ -297,21 +297,21 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
                 trackers.summary({"final_return": trainer.final_return()})
             _complete(directory, cfg, trainer, record)
         except Preempted as stop:
-            record.update(status=Status.INTERRUPTED, error=str(stop), steps=stop.step, finished_at=_now())
+            record.end(Status.INTERRUPTED, stop.step, _now(), error=str(stop))
             _write_final_record(directory, record, trainer)
             print(f"{stop}: rerun the same command to resume {directory.path}")
             guard.pass_on(stop.signum)
         except KeyboardInterrupt:  # a second Ctrl-C (or one no guard caught): no checkpoint at this step
             step = trainer.progress.step if isinstance(trainer, Trainer) else 0
             last = _checkpoint_step(directory)
-            record.update(status=Status.INTERRUPTED, steps=step, finished_at=_now(),
-                          error=f"stopped at once by Ctrl-C at step {step}; the last checkpoint is step {last}")
+            record.end(Status.INTERRUPTED, step, _now(),
+                       error=f"stopped at once by Ctrl-C at step {step}; the last checkpoint is step {last}")
             _write_final_record(directory, record, trainer)
             print(f"stopped at once at step {step} by a second Ctrl-C: rerun the same command to resume "
                   f"{directory.path} from its last checkpoint (step {last})")
             raise RunInterrupted from None
         except StopRun as stop:
-            record.update(status=stop.status, error=str(stop), steps=trainer.progress.step, finished_at=_now())
+            record.end(stop.status, trainer.progress.step, _now(), error=str(stop))
             _write_final_record(directory, record, trainer)
             if not cfg.keep_checkpoint:
                 directory.remove_checkpoint()  # a stopped run is not resumed; its replay buffer can be GBs
@@ -319,15 +319,14 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
         except BaseException as err:  # SystemExit included: the record must say the run did not finish
             status = Status.DIVERGED if isinstance(err, Diverged) else Status.FAILED
             steps = trainer.progress.step if isinstance(trainer, Trainer) else 0
-            record.update(status=status, error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(),
-                          steps=steps, finished_at=_now(), final_return=None)  # a completion that failed included
-            for key in (digests.FILES_KEY, digests.FILES_DIGEST_KEY):
-                record.pop(key, None)
+            record.end(status, steps, _now(), error=f"{type(err).__name__}: {err}")
+            record.traceback, record.final_return = traceback.format_exc(), None  # a completion that failed included
+            record.files = record.files_sha256 = None  # which then vouches for no file
             recorded = _write_final_record(directory, record, trainer)
             if _storage_refused(err):
                 raise StorageFailed(_storage_message(directory, err, recorded)) from err
             raise
-    result = record["final_return"]
+    result = record.final_return
     print(f"final return {result:.3f}  ({cfg.algo.name} on {cfg.env.name}, beta={cfg.beta}, "
           f"{plural(n_actors, 'actor')}, seed {cfg.seed})\nrun directory: {directory.path}")
     if guard.signal is not None:  # it came after the last step: the run is complete, and the process still stops
@@ -335,17 +334,17 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
     return result
 
 
-def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: dict) -> None:
+def _complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: RunRecord) -> None:
     """Write agent.pt and the completed record, which vouches for the files a later command reads."""
     for csv_log in (directory.eval_log, directory.train_log):
         if csv_log.repair():
             print(f"warning: {csv_log.path} was changed while the run ran; rewritten with the rows the run logged",
                   file=sys.stderr)
     checkpoint.save(directory.agent_path, trainer.agent.state_dict())
-    record.update(status=Status.COMPLETED, final_return=trainer.final_return(), steps=trainer.progress.step,
-                  finished_at=_now())
+    record.end(Status.COMPLETED, trainer.progress.step, _now())
+    record.final_return = trainer.final_return()
     attempts.close(record, trainer.wall_time)
-    record.update(digests.vouched_files(directory.path))
+    record.files, record.files_sha256 = digests.vouched_files(directory.path)
     directory.write_result(record)
     if not cfg.keep_checkpoint:
         directory.remove_checkpoint()  # agent.pt keeps the trained networks; the replay buffer can be GBs
@@ -380,7 +379,7 @@ def _checkpoint_step(directory: RunDirectory) -> int:
     return 0
 
 
-def _write_final_record(directory: RunDirectory, record: dict, trainer: Trainer | Callable[[], Trainer]) -> bool:
+def _write_final_record(directory: RunDirectory, record: RunRecord, trainer: Trainer | Callable[[], Trainer]) -> bool:
     """Record how the run ended; if even that fails (disk full), say so without hiding the first error."""
     # None: the attempt ended before its loop began (or before its trainer was built)
     started = trainer.started_at if isinstance(trainer, Trainer) else None

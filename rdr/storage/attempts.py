@@ -7,68 +7,65 @@ wall time of the attempts' training loops, and the env steps they ran (steps an 
 checkpoint the next one resumed from included: they were computed) over that time. An attempt that ended
 without recording how (SIGKILL, the OOM killer, a node failure) keeps the numbers of its last evaluation,
 and the next attempt marks it `lost`.
-A record written before attempts were kept reads as one attempt, from its top-level keys.
+A record written before attempts were kept reads as one attempt, from its top-level keys (the migration step,
+rdr.storage.run_record.migrated).
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from rdr.storage.records import RunDirectory
-from rdr.storage.run_record import Status
+from rdr.storage.run_record import ATTEMPT_PROVENANCE, Attempt, RunRecord, Status
 
-ATTEMPT_KEYS = ("started_at", "hostname", "slurm", "torch_threads")  # copied from the attempt's own provenance
 LOST = "lost"  # an attempt's status only, never a run's: it ended without recording how (SIGKILL, OOM, a node)
 
 
-def recorded(stored: dict | None) -> list[dict]:
-    """The attempts a stored result.json holds, the last one closed."""
-    if stored is None:
-        return []
-    if isinstance(stored.get("attempts"), list):
-        attempts = [dict(a) for a in stored["attempts"]]
-    else:  # written before attempts were kept: the top-level keys are its last attempt's
-        start = (stored.get("resumed_from") or {}).get("step", 0)
-        attempts = [{**{k: stored.get(k) for k in ATTEMPT_KEYS}, "finished_at": stored.get("finished_at"),
-                     "status": stored.get("status"), "error": stored.get("error"), "start_step": start,
-                     "steps": stored.get("steps") or 0, "wall_time_s": stored.get("wall_time_s"),
-                     "env_steps_per_s": stored.get("env_steps_per_s")}]
-    if attempts and attempts[-1].get("status") == Status.RUNNING:  # its process died without closing it
-        attempts[-1]["status"] = LOST
+def recorded(stored: RunRecord | None) -> list[Attempt]:
+    """Copies of the attempts a stored result.json holds (an older record's: rdr.storage.run_record.migrated), the
+    last one closed."""
+    attempts = [replace(attempt) for attempt in stored.attempts or ()] if stored is not None else []
+    if attempts and attempts[-1].status == Status.RUNNING:  # its process died without closing it
+        attempts[-1].status = LOST
     return attempts
 
 
-def begin(record: dict, stored: dict | None, start_step: int) -> None:
-    """Open this attempt in `record` (the run's new result.json), after the attempts `stored` holds."""
-    record["attempts"] = [*recorded(stored), {**{k: record.get(k) for k in ATTEMPT_KEYS}, "finished_at": None,
-                                              "status": Status.RUNNING, "start_step": start_step, "steps": start_step,
-                                              "wall_time_s": 0.0, "env_steps_per_s": None}]
-    record["restarts"] = len(record["attempts"]) - 1
+def begin(record: RunRecord, stored: RunRecord | None, start_step: int) -> None:
+    """Open this attempt in `record` (the run's new result.json), after the attempts `stored` holds; the keys of
+    `stored` this code does not know (a newer version's) stay in the record, as that version wrote them."""
+    record.attempts = [*recorded(stored), Attempt(**{key: getattr(record, key) for key in ATTEMPT_PROVENANCE},
+                                                  finished_at=None, status=Status.RUNNING, start_step=start_step,
+                                                  steps=start_step, wall_time_s=0.0, env_steps_per_s=None)]
+    record.restarts = len(record.attempts) - 1
+    if stored is not None:
+        record.extra = dict(stored.extra)
 
 
-def update(record: dict, step: int, wall_time_s: float) -> None:
+def update(record: RunRecord, step: int, wall_time_s: float) -> None:
     """This attempt reached `step` after `wall_time_s` seconds of training; the run's totals follow."""
-    current = record["attempts"][-1]
-    ran = step - current["start_step"]
-    current.update(steps=step, wall_time_s=wall_time_s, env_steps_per_s=ran / wall_time_s if wall_time_s > 0 else None)
-    walls = [a["wall_time_s"] for a in record["attempts"] if a.get("wall_time_s")]
-    steps = sum(a["steps"] - (a.get("start_step") or 0) for a in record["attempts"] if a.get("wall_time_s"))
-    record["wall_time_s"] = sum(walls) if walls else None
-    record["env_steps_per_s"] = steps / sum(walls) if walls else None
+    current = record.attempts[-1]
+    current.steps, current.wall_time_s = step, wall_time_s
+    current.env_steps_per_s = (step - current.start_step) / wall_time_s if wall_time_s > 0 else None
+    timed = [a for a in record.attempts if a.wall_time_s]
+    walls = [a.wall_time_s for a in timed]
+    steps = sum(a.steps - (a.start_step or 0) for a in timed)
+    record.wall_time_s = sum(walls) if walls else None
+    record.env_steps_per_s = steps / sum(walls) if walls else None
 
 
-def close(record: dict, wall_time_s: float | None) -> None:
+def close(record: RunRecord, wall_time_s: float | None) -> None:
     """End this attempt with the record's status, step and end time (wall_time_s None: its loop never began)."""
-    update(record, record["steps"] if wall_time_s is not None else record["attempts"][-1]["start_step"],
-           wall_time_s or 0.0)
-    record["attempts"][-1].update(status=record["status"], finished_at=record["finished_at"], error=record.get("error"))
+    current = record.attempts[-1]
+    update(record, record.steps if wall_time_s is not None else current.start_step, wall_time_s or 0.0)
+    current.status, current.finished_at, current.error = record.status, record.finished_at, record.error
 
 
 class AttemptRecorder:
     """A row sink that records the attempt's step and wall time at every evaluation, so an attempt that dies
     without closing keeps its numbers up to its last evaluation."""
 
-    def __init__(self, directory: RunDirectory, record: dict) -> None:
+    def __init__(self, directory: RunDirectory, record: RunRecord) -> None:
         self.directory, self.record = directory, record
 
     def __call__(self, kind: str, row: dict[str, Any]) -> None:

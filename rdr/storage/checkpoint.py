@@ -295,7 +295,7 @@ def quick_check(run_dir: RunDirectory) -> list[str]:
         stored = run_dir.read_result()
     except RunRecordUnreadable as err:
         return [f"{str(err).splitlines()[0]}: its checkpoint cannot be checked against it"]
-    usable, problems = first_usable(run_dir, (stored or {}).get("identity", {}))
+    usable, problems = first_usable(run_dir, stored.identity if stored is not None else {})
     if usable is not None:  # the logs the resume would restore from it
         problems += [f"{line} (a resume restores it from {usable.path.name})"
                      for line in log_prefix_problems(run_dir.path, usable.header.get("logs", {}), usable.step)]

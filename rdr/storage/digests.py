@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from rdr.storage.records import AGENT, EVAL, FILES_DIGEST_KEY, FILES_KEY, RESULT, TRAIN, files_digest, whole_rows
-from rdr.storage.run_record import final_return
+from rdr.storage.records import AGENT, EVAL, FILES_KEY, RESULT, TRAIN, files_digest, whole_rows
+from rdr.storage.run_record import RunRecord, as_record, final_return
 
 TRAJECTORIES = "trajectories"
 RESTORE_REMEDY = ("Restore {file} from a backup, or move {run} away and rerun the run's command to train it again "
@@ -46,12 +46,12 @@ def file_digest(path: Path) -> dict[str, Any]:
     return {"bytes": path.stat().st_size, "sha256": file_sha256(path)}
 
 
-def vouched_files(run_dir: Path) -> dict[str, Any]:
+def vouched_files(run_dir: Path) -> tuple[dict[str, Any], str]:
     """What a completed run's record holds of its files: their digests by path relative to the run directory
-    (FILES_KEY), and the digest of those (FILES_DIGEST_KEY)."""
+    (RunRecord.files), and the digest of those (RunRecord.files_sha256)."""
     paths = [run_dir / EVAL, run_dir / TRAIN, run_dir / AGENT, *sorted((run_dir / TRAJECTORIES).glob("*.npz"))]
     files = {path.relative_to(run_dir).as_posix(): file_digest(path) for path in paths if path.is_file()}
-    return {FILES_KEY: files, FILES_DIGEST_KEY: files_digest(files)}
+    return files, files_digest(files)
 
 
 def _describe(digest: dict[str, Any]) -> str:
@@ -71,11 +71,13 @@ def file_problem(run_dir: Path, name: str, vouched: dict[str, Any]) -> str | Non
             "or changed after the run wrote it")
 
 
-def completed_run_problems(run_dir: Path, record: dict[str, Any], only: Collection[str] | None = None) -> list[str]:
+def completed_run_problems(run_dir: Path, record: RunRecord | dict[str, Any],
+                           only: Collection[str] | None = None) -> list[str]:
     """Every file of a completed run (or of `only` those) that is not what its result.json vouches for, one line
     each with the remedy, and a final_return other than its eval.csv's; for a record without digests (written
     before they existed), eval.csv's rows against the run's budget."""
-    vouched = record.get(FILES_KEY)
+    record = as_record(record)
+    vouched = record.files
     if vouched is None:
         found = {EVAL: _legacy_eval_problem(run_dir, record)}
     else:
@@ -86,10 +88,10 @@ def completed_run_problems(run_dir: Path, record: dict[str, Any], only: Collecti
     return [f"{problem}. {RESTORE_REMEDY.format(file=name, run=run_dir)}" for name, problem in found.items() if problem]
 
 
-def _final_return_problem(run_dir: Path, record: dict[str, Any]) -> str | None:
+def _final_return_problem(run_dir: Path, record: RunRecord) -> str | None:
     """A completed record's final_return against the one its vouched eval.csv gives: the same float, as the loop
     computed both from the same rows (the CSV keeps every float's digits)."""
-    budget = record.get("config", {}).get("budget", {})
+    budget = (record.config or {}).get("budget", {})
     if not {"total_steps", "final_window"} <= set(budget):
         return None
     header, rows, _ = whole_rows((run_dir / EVAL).read_bytes().decode(errors="replace"))
@@ -98,18 +100,18 @@ def _final_return_problem(run_dir: Path, record: dict[str, Any]) -> str | None:
     column = header.index("return_mean")
     recomputed = final_return(((float(row[0]), row[column]) for row in rows), budget["total_steps"],
                               budget["final_window"])
-    if record["final_return"] == recomputed or (record["final_return"] is None and math.isnan(recomputed)):
+    if record.final_return == recomputed or (record.final_return is None and math.isnan(recomputed)):
         return None
-    return (f"{run_dir / RESULT} holds final_return={record['final_return']!r}, but its eval.csv gives {recomputed!r}: "
+    return (f"{run_dir / RESULT} holds final_return={record.final_return!r}, but its eval.csv gives {recomputed!r}: "
             "the record was changed after the run wrote it")
 
 
-def _legacy_eval_problem(run_dir: Path, record: dict[str, Any]) -> str | None:
+def _legacy_eval_problem(run_dir: Path, record: RunRecord) -> str | None:
     """eval.csv of a completed run recorded without digests: whole rows at exactly the budget's evaluation steps."""
     path = run_dir / EVAL
     if not path.is_file():
         return f"{path} is missing"
-    budget = record.get("config", {}).get("budget", {})
+    budget = (record.config or {}).get("budget", {})
     header, rows, torn = whole_rows(path.read_bytes().decode(errors="replace"))
     steps = [float(row[0]) for row in rows]
     if "eval_every" in budget and "total_steps" in budget:

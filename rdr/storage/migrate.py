@@ -49,7 +49,7 @@ def find_old(directory: RunDirectory, cfg: Config, identity: dict) -> RunDirecto
     found = RunDirectory(old)
     try:
         stored = found.read_result()
-        check_same_experiment(str(old), stored["identity"], identity)
+        check_same_experiment(str(old), stored.identity, identity)
     except (RunRecordUnreadable, RunDirectoryConflict):
         return None  # not this experiment's run (or not readable as one): not ours to move
     return found

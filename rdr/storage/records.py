@@ -1,7 +1,8 @@
 """The run directory: what a run leaves behind, written so that a crash never corrupts it.
 
 result.json  status (rdr.storage.run_record.Status), final return, throughput, config, and the
-             provenance of the attempt that wrote it: versions, commit, uncommitted changes, host, SLURM ids
+             provenance of the attempt that wrote it: versions, commit, uncommitted changes, host, SLURM ids;
+             written and read only as a rdr.storage.run_record.RunRecord (write_result, read_record)
 eval.csv     one row per evaluation
 train.csv    losses every `log_every` updates
 checkpoint.pt  the whole training state (see rdr/storage/checkpoint.py), with the replay buffer in replay/
@@ -35,7 +36,7 @@ from typing import Any
 from hydra.errors import CompactHydraException
 
 from rdr.config.identity import check_same_experiment, comparable
-from rdr.storage.run_record import Status
+from rdr.storage.run_record import RunRecord, Status, migrated
 
 RESULT = "result.json"
 EVAL = "eval.csv"
@@ -289,6 +290,8 @@ def record_problem(stored: Any) -> str | None:
     missing = [key for key in required if key not in stored]
     if missing:
         return f"lacks {', '.join(missing)}, which every {stored.get('status', 'run')!s} record holds"
+    if stored["status"] not in tuple(Status):
+        return f"holds status={stored['status']!r}, none of {', '.join(Status)}"
     final = stored.get("final_return")
     if stored["status"] == Status.COMPLETED and not (final is None or isinstance(final, (int, float))):
         return f"holds final_return={final!r}, not a number"
@@ -341,13 +344,18 @@ def read_json(path: Path) -> Any:
                                   f"{_RECORD_REMEDY}") from None
 
 
-def read_record(path: Path) -> dict:
-    """A result.json as a run record, refused naming the file where it lacks a key some reader needs."""
+def read_record(path: Path) -> RunRecord:
+    """A result.json as a run record (an older one through the migration step), refused naming the file where it
+    lacks a key some reader needs or a part of it is not what this code writes."""
     stored = read_json(path)
     problem = record_problem(stored)
     if problem:
         raise RunRecordUnreadable(f"{path} {problem}; nothing was changed.\n{_RECORD_REMEDY}")
-    return stored
+    try:
+        return RunRecord.from_json(migrated(stored))
+    except (TypeError, AttributeError) as err:  # an attempt or resumed_from that is not an object of its keys
+        raise RunRecordUnreadable(f"{path} holds a part that is not as this code writes it ({err}); nothing was "
+                                  f"changed.\n{_RECORD_REMEDY}") from None
 
 
 def run_dirs_under(roots: Iterable[str | os.PathLike]) -> list[Path]:
@@ -399,15 +407,15 @@ class RunDirectory:
         self.eval_log = CsvLog(self.path / EVAL)
         self.train_log = CsvLog(self.path / TRAIN)
 
-    def read_result(self) -> dict | None:
+    def read_result(self) -> RunRecord | None:
         return read_record(self.result_path) if self.result_path.exists() else None
 
-    def check_identity(self, identity: dict) -> dict | None:
+    def check_identity(self, identity: dict) -> RunRecord | None:
         """The stored result, after checking that it belongs to the same experiment as `identity`
         (rdr.config.identity.check_same_experiment); None if the directory holds no run yet."""
         stored = self.read_result()
         if stored is not None:
-            check_same_experiment(str(self.path), stored["identity"], identity)
+            check_same_experiment(str(self.path), stored.identity, identity)
         return stored
 
     def adopt_hydra_files(self) -> None:
@@ -447,8 +455,8 @@ class RunDirectory:
                 item.unlink()
             self.replay_path.rmdir()
 
-    def write_result(self, payload: dict) -> None:
-        atomic_write_json(self.result_path, payload)
+    def write_result(self, record: RunRecord) -> None:
+        atomic_write_json(self.result_path, record.to_json())
 
     @contextmanager
     def lock(self):
