@@ -6,7 +6,7 @@ actor i meets the rule's start states (and, with random tasks, its tasks). The N
 one batched forward pass per step. The rule's evaluation env, the training env and every RNG stay untouched,
 so eval.csv's other columns and the final return are what they are without it (tested).
 
-Beside the returns, each actor's value under the critic that judges it (`Agent.actor_values`) on the run's
+Beside the returns, each actor's value under the critic that judges it (`Diagnostics.actor_values`) on the run's
 fixed diversity batch: the analysis picks "the best actor by its critic" from these, never from a test
 return (docs/fidelity.md, "Evaluation: the rule, and every actor on its own").
 """
@@ -20,26 +20,26 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from rdr.algos import Agent
+from rdr.algos import Diagnostics
 from rdr.run_record import in_final_window
 
 
-def actor_actions(agent: Agent, obs: np.ndarray) -> np.ndarray:
+def actor_actions(actors: Diagnostics, obs: np.ndarray) -> np.ndarray:
     """Actor i's deterministic action at its own observation obs[i]: [N, O] -> [N, A], one batched pass."""
-    obs_t = torch.as_tensor(obs, dtype=torch.float32, device=agent.device).unsqueeze(1)  # [N, 1, O]
+    obs_t = torch.as_tensor(obs, dtype=torch.float32, device=actors.device).unsqueeze(1)  # [N, 1, O]
     with torch.no_grad():
-        actions, _ = agent.actor_outputs(obs_t)
+        actions, _ = actors.actor_outputs(obs_t)
     return actions[:, 0].cpu().numpy()
 
 
-def evaluate_actors(agent: Agent, envs: list[gym.Env], episodes: int, seed: int) -> np.ndarray:
+def evaluate_actors(actors: Diagnostics, envs: list[gym.Env], episodes: int, seed: int) -> np.ndarray:
     """Returns [N, episodes]: actor i alone on envs[i], the episodes of `rdr.train.evaluate` with this seed."""
     n = len(envs)
     returns = np.zeros((n, episodes))
     obs = np.stack([env.reset(seed=seed)[0] for env in envs])
     episode = np.zeros(n, dtype=np.int64)
     while (episode < episodes).any():
-        actions = actor_actions(agent, obs)
+        actions = actor_actions(actors, obs)
         for i in np.flatnonzero(episode < episodes):
             obs[i], reward, terminated, truncated, _ = envs[i].step(actions[i])
             returns[i, episode[i]] += float(reward)
@@ -68,14 +68,14 @@ class ActorScorer:
         return self.every is None or step % self.every == 0 or in_final_window(step, self.total_steps,
                                                                                  self.final_window)
 
-    def columns(self, agent: Agent, step: int, states: Tensor) -> dict[str, float]:
+    def columns(self, actors: Diagnostics, step: int, states: Tensor) -> dict[str, float]:
         n, e, due = self.n_actors, self.episodes, self.due(step)
         if due:
             if self.envs is None:
                 self.envs = [self.make_env() for _ in range(n)]
-            returns = evaluate_actors(agent, self.envs, e, self.seed)
+            returns = evaluate_actors(actors, self.envs, e, self.seed)
             with torch.no_grad():
-                values = agent.actor_values(states).mean(dim=-1).cpu().numpy()
+                values = actors.actor_values(states).mean(dim=-1).cpu().numpy()
         else:
             returns, values = np.full((n, e), np.nan), np.full(n, np.nan)
         row = {"actor_episodes": float(e if due else 0)}

@@ -229,7 +229,8 @@ class Trainer:
         row.update(wall_time_s=elapsed, env_steps_per_s=steps_per_second)
         row.update(self.diversity())
         if self.actor_scorer is not None:
-            row.update(self.actor_scorer.columns(self.agent, step, self.diversity_states.to(self.agent.device)))
+            row.update(self.actor_scorer.columns(self.agent.diagnostics, step,
+                                                 self.diversity_states.to(self.agent.device)))
         self.emit("eval", row)
 
     def emit(self, kind: str, row: dict[str, float]) -> None:
@@ -263,7 +264,7 @@ class Trainer:
             gen = torch.Generator().manual_seed(self.cfg.seed + 1)
             idx = torch.randint(0, self.buffer.size, (DIVERSITY_BATCH,), generator=gen)
             self.diversity_states = self.buffer.data["obs"][idx.to(self.buffer.device)].cpu()
-        return self.agent.diversity(self.diversity_states.to(self.agent.device))
+        return self.agent.diagnostics.diversity(self.diversity_states.to(self.agent.device))
 
     def final_return(self) -> float:
         return final_return(self.eval_rows, self.budget.total_steps, self.budget.final_window)

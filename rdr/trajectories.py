@@ -3,9 +3,9 @@
 `record_trajectories` runs, from the task's start state and from `n_perturbed` seeded perturbations of
 it, one episode per policy: each of the N actors acting alone and deterministically, and the evaluation
 policy (`agent.eval_act`). All (start, policy) episodes advance in lockstep on their own env instances,
-so one `actor_outputs` call per step serves every actor at every start. It builds its envs with
-`make_eval_env` and draws its noise from its own generators: the training and evaluation envs and the
-global RNGs are never touched. `save_trajectories` writes the result as a small .npz (no pickles);
+so one `actor_outputs` call (of `agent.diagnostics`) per step serves every actor at every start. It builds
+its envs with `make_eval_env` and draws its noise from its own generators: the training and evaluation envs
+and the global RNGs are never touched. `save_trajectories` writes the result as a small .npz (no pickles);
 docs/behaviour.md describes the format.
 """
 
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
-from rdr.algos import Agent
+from rdr.algos import Agent, Diagnostics
 from rdr.digests import read_npz
 from rdr.envs import agent_position
 from rdr.envs.nav2d import _PointNavEnv
@@ -136,7 +136,7 @@ def record_trajectories(agent: Agent, make_eval_env: Callable[[], gym.Env], n_pe
         for t in range(1, horizon + 1):
             if not running.any():
                 break
-            actions = _actor_actions(agent, obs[:, :n_actors])
+            actions = _actor_actions(agent.diagnostics, obs[:, :n_actors])
             for s, p in zip(*np.nonzero(running)):
                 action = actions[s, p] if p < n_actors else agent.eval_act(obs[s, p])
                 obs[s, p], reward, term, trunc, _ = envs[s][p].step(action)
@@ -162,15 +162,15 @@ def _start(env: gym.Env, seed: int, index: int) -> np.ndarray:
     return obs if index == 0 else perturb(env, np.random.default_rng([seed, index]))
 
 
-def _actor_actions(agent: Agent, obs: np.ndarray) -> np.ndarray:
+def _actor_actions(actors: Diagnostics, obs: np.ndarray) -> np.ndarray:
     """Actor i's deterministic action at its own env's observation: obs [S, N, O] -> [S, N, A].
 
     One forward pass of all actors on all S*N observations; actor i's outputs on the others' states are
     discarded (cheaper than N small passes)."""
     n_starts, n_actors = obs.shape[:2]
-    flat = torch.as_tensor(obs.reshape(n_starts * n_actors, -1), dtype=torch.float32, device=agent.device)
+    flat = torch.as_tensor(obs.reshape(n_starts * n_actors, -1), dtype=torch.float32, device=actors.device)
     with torch.no_grad():
-        actions, _ = agent.actor_outputs(flat)  # [N, S*N, A]
+        actions, _ = actors.actor_outputs(flat)  # [N, S*N, A]
     actions = actions.reshape(n_actors, n_starts, n_actors, -1).diagonal(dim1=0, dim2=2)  # [S, A, N]
     return actions.permute(0, 2, 1).cpu().numpy()
 

@@ -164,21 +164,21 @@ def test_a_rule_that_plays_one_actor_is_that_actors_recorded_return():
                                                                               seed=100)[0])
 
 
-@pytest.mark.parametrize("method", ["darc", "teen", "ccep", "cmaes"])
+@pytest.mark.parametrize("method", ["darc", "teen", "ccep", "cmaes", "serda"])
 def test_actor_values_are_each_actors_critic_by_hand(method):
-    """DARC: critic i; TEEN: Q_k1 = critic k; CCEP: min(Q1, -head2) of its one critic; CMAES: the shared Q1."""
-    agent = {"darc": lambda: make("darc", 3, spec=NAV_SPEC), "teen": lambda: make("teen", 3, spec=NAV_SPEC),
-             "ccep": lambda: make("ccep", 3, spec=NAV_SPEC), "cmaes": lambda: make("cmaes", 4, spec=NAV_SPEC)}[method]()
+    """DARC: critic i; TEEN: Q_k1 = critic k; CCEP: min(Q1, -head2) of its one critic; CMAES: the shared Q1;
+    SER-DA: its base's (DARC's critic i), the diagnostics it hands on."""
+    agent = make(method, 4 if method == "cmaes" else 3, spec=NAV_SPEC)
     obs = torch.randn(6, 2, generator=torch.Generator().manual_seed(3))
-    actions, _ = agent.actor_outputs(obs)
-    critics = agent.learner.critics if method == "cmaes" else agent.critics
+    actions, _ = agent.diagnostics.actor_outputs(obs)
+    critics = (agent.learner if method == "cmaes" else agent.base if method == "serda" else agent).critics
     expected = []
     for i, a in enumerate(actions):
         if method == "ccep":
             expected.append(torch.min(q_value(critics, 0, obs, a), -q_value(critics, 1, obs, a)))
         else:
             expected.append(q_value(critics, 0 if method == "cmaes" else i, obs, a))
-    torch.testing.assert_close(agent.actor_values(obs), torch.stack(expected), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(agent.diagnostics.actor_values(obs), torch.stack(expected), rtol=1e-5, atol=1e-6)
 
 
 # ----- the unit overlap -------------------------------------------------------------------------------------
@@ -201,8 +201,8 @@ def test_unit_overlap_and_dead_units_by_hand():
 
 def test_the_agents_diversity_reports_each_layer():
     agent = make("ccep", 3, spec=NAV_SPEC, hidden=[8, 8])
-    metrics = agent.diversity(torch.randn(32, 2, generator=torch.Generator().manual_seed(0)))
-    layers = agent.actor_layers(torch.zeros(1, 2))
+    metrics = agent.diagnostics.diversity(torch.randn(32, 2, generator=torch.Generator().manual_seed(0)))
+    layers = agent.diagnostics.actor_layers(torch.zeros(1, 2))
     assert [h.shape for h in layers] == [(3, 1, 8), (3, 1, 8)]
     assert {"unit_overlap_l1", "unit_overlap_l2", "dead_frac_l2"} <= set(metrics)
     assert metrics["dead_frac_l2"] == pytest.approx(metrics["dead_frac"])  # phi is the last layer

@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
-from rdr.algos.base import REGISTRY, Agent, EnvSpec
+from rdr.algos.base import REGISTRY, Agent, Diagnostics, EnvSpec
 
 for _module in pkgutil.iter_modules(__path__):
     importlib.import_module(f"{__name__}.{_module.name}")
@@ -25,4 +25,4 @@ def agent_class(name: str) -> type[Agent]:
         raise ValueError(f"algo={name!r} is not an algorithm here; choose one of {sorted(REGISTRY)}") from None
 
 
-__all__ = ["REGISTRY", "Agent", "EnvSpec", "agent_class"]
+__all__ = ["REGISTRY", "Agent", "Diagnostics", "EnvSpec", "agent_class"]

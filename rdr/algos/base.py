@@ -1,6 +1,7 @@
 """The shared base of every algorithm: what the training loop calls, and the TD3-family update.
 
-`Agent` is the loop's whole view of an algorithm (act, update, on_episode_end, eval_act, state).
+`Agent` is the loop's whole view of an algorithm (act, update, on_episode_end, eval_act, state, and its
+`diagnostics`: what the recorders read of its actors, an interface of its own, `Diagnostics`).
 `ActorCritic` holds actor and critic ensembles, their targets and optimisers, and one update schedule;
 an algorithm overrides only the hooks its paper changes:
 
@@ -38,6 +39,32 @@ class EnvSpec:
 
 
 REGISTRY: dict[str, type[Agent]] = {}
+
+
+class Diagnostics(ABC):
+    """What the loop's recorders read of a method's actors besides acting: phi and the hidden layers (the
+    diversity metrics), each actor's own action (per-actor scores, trajectories) and its critic's value of it.
+    An interface of its own, so a method that wraps another hands on the wrapped one's in one attribute."""
+
+    device: torch.device
+
+    @abstractmethod
+    def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """Every actor's deterministic action [N, B, A] and representation phi [N, B, D]."""
+
+    @abstractmethod
+    def actor_layers(self, obs: Tensor) -> list[Tensor]:
+        """Every actor's hidden activations, one [N, B, H_l] per layer, first to last (the last is phi)."""
+
+    @abstractmethod
+    def actor_values(self, obs: Tensor) -> Tensor:
+        """[N, B]: actor i's deterministic action at each state, valued by the critic that judges actor i (what
+        its own policy loss maximises, unless the method says otherwise). How the analysis picks "the best
+        actor by its critic" without looking at any test return."""
+
+    def diversity(self, obs: Tensor) -> dict[str, float]:
+        with torch.no_grad():
+            return {**diversity_metrics(*self.actor_outputs(obs)), **unit_metrics(self.actor_layers(obs))}
 
 
 class Agent(ABC):
@@ -101,23 +128,11 @@ class Agent(ABC):
     def on_episode_end(self, episode_return: float) -> None:
         """Hook for methods that switch actors per episode or evaluate a population."""
 
+    @property
     @abstractmethod
-    def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """Every actor's deterministic action [N, B, A] and representation phi [N, B, D]."""
-
-    @abstractmethod
-    def actor_layers(self, obs: Tensor) -> list[Tensor]:
-        """Every actor's hidden activations, one [N, B, H_l] per layer, first to last (the last is phi)."""
-
-    @abstractmethod
-    def actor_values(self, obs: Tensor) -> Tensor:
-        """[N, B]: actor i's deterministic action at each state, valued by the critic that judges actor i (what
-        its own policy loss maximises, unless the method says otherwise). How the analysis picks "the best
-        actor by its critic" without looking at any test return."""
-
-    def diversity(self, obs: Tensor) -> dict[str, float]:
-        with torch.no_grad():
-            return {**diversity_metrics(*self.actor_outputs(obs)), **unit_metrics(self.actor_layers(obs))}
+    def diagnostics(self) -> Diagnostics:
+        """What the recorders read of its actors: the agent itself where it holds them (ActorCritic, CEM-RL); a
+        method that wraps another hands on the other's (SER-DA)."""
 
     @abstractmethod
     def state_dict(self) -> dict: ...
@@ -126,7 +141,7 @@ class Agent(ABC):
     def load_state_dict(self, state: dict) -> None: ...
 
 
-class ActorCritic(Agent):
+class ActorCritic(Agent, Diagnostics):
     """Deterministic actors with twin or paired critics: TD3 and the double-actor methods."""
 
     paired: ClassVar[bool] = False
@@ -179,6 +194,10 @@ class ActorCritic(Agent):
             noise = self.rng.normal(0.0, self.cfg.expl_noise * bound, size=action.shape)
             action = np.clip(action + noise, -bound, bound)
         return action.astype(np.float32)
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        return self
 
     def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         return self.actors(obs)

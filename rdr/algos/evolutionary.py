@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from rdr.algos.base import ActorCritic, Agent
+from rdr.algos.base import ActorCritic, Agent, Diagnostics
 from rdr.buffer import Batch, ReplayBuffer
 from rdr.config import AlgoConfig, Check, at_least, positive, within
 from rdr.nets import ActorEnsemble, adam, soft_update
@@ -150,7 +150,7 @@ class GradientLearner(ActorCritic):
         return distinguishability(phi)[self.slot : self.slot + 1]
 
 
-class CEMRL(Agent):
+class CEMRL(Agent, Diagnostics):
     """The CEM-RL loop over a population strategy named by `strategy` (see the module docstring)."""
 
     strategy: ClassVar[str]
@@ -243,6 +243,10 @@ class CEMRL(Agent):
         last generation's statistics, so the loop's every-log_every-updates rows carry them."""
         self.buffer = buffer
         return self.logs
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        return self
 
     def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         return self.population(obs)

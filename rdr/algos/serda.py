@@ -18,7 +18,7 @@ import torch
 from omegaconf import OmegaConf
 from torch import Tensor
 
-from rdr.algos.base import ActorCritic, Agent
+from rdr.algos.base import ActorCritic, Agent, Diagnostics
 from rdr.algos.darc import DARC
 from rdr.algos.gd3 import GD3
 from rdr.algos.tddr import TDDR
@@ -105,14 +105,9 @@ class SERDA(Agent):
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         return self.base.act(obs, explore)
 
-    def actor_outputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        return self.base.actor_outputs(obs)
-
-    def actor_layers(self, obs: Tensor) -> list[Tensor]:
-        return self.base.actor_layers(obs)
-
-    def actor_values(self, obs: Tensor) -> Tensor:
-        return self.base.actor_values(obs)
+    @property
+    def diagnostics(self) -> Diagnostics:
+        return self.base.diagnostics  # the base's actors and critics are the only ones
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Tensor]:
         self.sampler.observe(buffer, self.behaviour)
