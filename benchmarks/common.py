@@ -198,6 +198,7 @@ class ProjectLoop:
 
     def __init__(self, overrides: Sequence[str], total_steps: int, start_steps: int, root: Path,
                  lever: Callable[[object], None] | None = None) -> None:
+        from rdr.build import run_parts
         from rdr.config import actor_count
         from rdr.lifecycle import seed_everything
         from rdr.records import RunDirectory
@@ -210,8 +211,8 @@ class ProjectLoop:
         self.cfg = cfg
         seed_everything(cfg.seed)
         path = Path(tempfile.mkdtemp(prefix="run-", dir=root))
-        self.trainer = Trainer(cfg, actor_count(cfg.n_actors, cfg.algo.default_actors), torch.device("cpu"),
-                               RunDirectory(path))
+        parts = run_parts(cfg, actor_count(cfg.n_actors, cfg.algo.default_actors), torch.device("cpu"))
+        self.trainer = Trainer(cfg, parts, RunDirectory(path))
         if lever is not None:
             lever(self.trainer.agent)
 

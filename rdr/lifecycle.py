@@ -34,6 +34,7 @@ from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf
 
 from rdr import attempts, checkpoint, devices, digests, migrate, tracking
+from rdr.build import run_parts
 from rdr.config import Config, run_path
 from rdr.identity import identity_of
 from rdr.records import RunDirectory, provenance
@@ -232,7 +233,7 @@ def _build(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.de
            sinks: Sequence[RowSink]) -> Trainer:
     """A trainer for the run as it starts from step 0 (seeded; it touches no file)."""
     seed_everything(cfg.seed)
-    return Trainer(cfg, n_actors, device, directory, sinks)
+    return Trainer(cfg, run_parts(cfg, n_actors, device), directory, sinks)
 
 
 def _restore(build: Callable[[], Trainer], found: checkpoint.Verified) -> Trainer:

@@ -3,7 +3,7 @@
 It knows no algorithm: it calls `agent.act`, `agent.update` after each env step past the random start
 steps, `agent.on_episode_end`, and `agent.eval_act` for evaluation. It knows no run directory's history
 either: deciding whether to train, resume or skip, and recording how the run ended, is the lifecycle's
-(rdr/lifecycle.py), which builds a Trainer and calls `train`.
+(rdr/lifecycle.py), which has rdr.build make the run's parts, hands them to a Trainer and calls `train`.
 """
 
 from __future__ import annotations
@@ -19,10 +19,8 @@ import numpy as np
 import torch
 
 from rdr import checkpoint, devices
-from rdr.actor_eval import ActorScorer
 from rdr.algos import Agent
-from rdr.buffer import ReplayBuffer
-from rdr.build import env_spec, make_agent, make_run_env
+from rdr.build import RunParts
 from rdr.config import Config
 from rdr.envs.state import env_state, restore_env_state
 from rdr.identity import identity_of
@@ -78,40 +76,23 @@ class Progress:
 
 
 class Trainer:
-    def __init__(self, cfg: Config, n_actors: int, device: torch.device, run_dir: RunDirectory,
-                 sinks: Sequence[RowSink] = ()) -> None:
-        self.cfg, self.budget, self.run_dir, self.device = cfg, cfg.budget, run_dir, device
+    """The loop over what it is handed (`parts`: rdr.build.run_parts, or fakes in a test); the config gives its
+    budget, seeds and recording settings."""
+
+    def __init__(self, cfg: Config, parts: RunParts, run_dir: RunDirectory, sinks: Sequence[RowSink] = ()) -> None:
+        self.cfg, self.budget, self.run_dir = cfg, cfg.budget, run_dir
         self.sinks = list(sinks)
         self.on_checkpoint: list[Callable[[int], None]] = []  # told the step of every committed checkpoint
-        self.env = make_run_env(cfg, cfg.seed)
-        self.eval_env = self.make_eval_env()
-        spec = env_spec(self.env)
-        self.agent = make_agent(cfg, spec, n_actors, device)
-        self.actor_scorer = self.make_actor_scorer(n_actors)
-        self.identity = identity_of(cfg, n_actors, device.type)
-        if cfg.compile:
-            self.agent.compile()
-        capacity = min(cfg.algo.buffer_size, self.budget.total_steps)
-        self.buffer = ReplayBuffer(spec.obs_dim, spec.act_dim, capacity, device)
+        self.env, self.eval_env, self.make_eval_env = parts.env, parts.eval_env, parts.make_eval_env
+        self.agent, self.buffer, self.actor_scorer = parts.agent, parts.buffer, parts.actor_scorer
+        self.device = self.agent.device
+        self.identity = identity_of(cfg, self.agent.n_actors, self.device.type)
         self.progress = Progress()
         self.eval_rows: list[tuple[int, float]] = []
         self.diversity_states: torch.Tensor | None = None
         self.obs, _ = self.env.reset(seed=cfg.seed)
         self.last_eval = math.nan
         self.started_at: float | None = None  # perf_counter() when train() began
-
-    def make_eval_env(self) -> gym.Env:
-        """An env as the evaluation's: the task and settings of the run, seeded seed + 100."""
-        return make_run_env(self.cfg, self.cfg.seed + 100)
-
-    def make_actor_scorer(self, n_actors: int) -> ActorScorer | None:
-        """Each actor scored alone at evaluations (rdr/actor_eval.py); None for one actor, or when turned off."""
-        cfg, b = self.cfg, self.budget
-        episodes = b.eval_episodes if cfg.actor_eval_episodes is None else cfg.actor_eval_episodes
-        if n_actors < 2 or episodes == 0:
-            return None
-        return ActorScorer(self.make_eval_env, n_actors, episodes, cfg.actor_eval_every, cfg.seed + 100,
-                           b.total_steps, b.final_window)
 
     # ----- checkpointing ----------------------------------------------------------------------------
     def state(self) -> dict:

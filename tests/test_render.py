@@ -15,7 +15,7 @@ import rdr.lifecycle as lifecycle
 import rdr.train as train
 from rdr import render
 from rdr.algos import agent_class
-from rdr.build import env_spec, make_run_env
+from rdr.build import env_spec, make_run_env, run_parts
 from rdr.checkpoint import read_agent
 from rdr.digests import NotAsWritten
 from rdr.records import RunDirectory
@@ -85,7 +85,7 @@ def test_load_agent_takes_a_completed_runs_agent_pt_and_an_unfinished_runs_check
 def test_make_run_env_gives_the_trainers_task(tmp_path):
     """per_seed tasks: the env rebuilt from the config has the task the run trained and was evaluated on."""
     cfg = lifecycle.to_config(compose_config(*TINY, "env.task_mode=per_seed", "seed=3"))
-    trainer = train.Trainer(cfg, 2, torch.device("cpu"), RunDirectory(tmp_path))
+    trainer = train.Trainer(cfg, run_parts(cfg, 2, torch.device("cpu")), RunDirectory(tmp_path))
     rebuilt = make_run_env(cfg, cfg.seed + 100)
     np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.eval_env.unwrapped.goal)
     np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.env.unwrapped.goal)
