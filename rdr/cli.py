@@ -24,6 +24,7 @@ import hydra  # noqa: E402
 
 import rdr.hydra_config  # noqa: E402
 import rdr.lifecycle  # noqa: E402
+import rdr.signals  # noqa: E402
 from rdr import hydra_compat, hydra_errors  # noqa: E402
 from rdr.records import withhold_write_from_others  # noqa: E402
 
@@ -54,6 +55,6 @@ def train(config_path: str = PACKAGED_CONFIGS) -> None:
     try:
         hydra.main(version_base="1.3", config_path=config_path, config_name="config")(task)()
     except KeyboardInterrupt as err:  # a run that handled it said where it stopped and how to resume
-        if not isinstance(err, rdr.lifecycle.RunInterrupted):
+        if not isinstance(err, rdr.signals.RunInterrupted):
             print("\ninterrupted (Ctrl-C)", file=sys.stderr)
         sys.exit(130)

@@ -23,9 +23,9 @@ from omegaconf import DictConfig, OmegaConf
 from rdr import checkpoint, migrate
 from rdr.config import Config, actor_count, cpu_count
 from rdr.identity import RunDirectoryConflict, identity_of
-from rdr.lifecycle import skip_reason
 from rdr.rates import Rate, reference_rate
 from rdr.records import RESULT, RunDirectory, run_dirs_under
+from rdr.rerun import skip_reason
 from rdr.validation import resolve_device, task_config
 from rdr.wording import plural
 

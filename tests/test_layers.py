@@ -25,7 +25,8 @@ LAYERS = (
                                                         "rdr.tracking", "rdr.actor_eval")),
     ("validation, and a run's parts built from its config", ("rdr.validation", "rdr.build")),
     ("the training loop", ("rdr.train", "rdr.run_progress")),
-    ("the run's lifecycle", ("rdr.lifecycle",)),
+    ("the run's lifecycle: its record, signals, skip and resume, how it ended; run() conducts them",
+     ("rdr.lifecycle", "rdr.attempt_record", "rdr.signals", "rdr.rerun", "rdr.outcomes")),
     ("entry points: launch, sweep, dry run, tuner, loaders, renderer",
      ("rdr.cli", "rdr.hydra_config", "rdr.hydra_errors", "rdr.plan", "rdr.plan_text", "rdr.progress", "rdr.runs",
       "rdr.render", "rdr.tune.*", "hydra_plugins.*", "analysis.cli", "analysis.__main__", "analysis.export")),
@@ -116,6 +117,7 @@ def test_the_imports_form_no_cycle():
 
 def test_the_lifecycle_is_what_the_entry_points_call_and_the_loop_knows_none_of_them():
     edges = graph()
-    for caller in ("rdr.cli", "rdr.plan", "rdr.tune.study"):
+    for caller in ("rdr.cli", "rdr.tune.study"):
         assert "rdr.lifecycle" in edges[caller] and "rdr.train" not in edges[caller], caller
+    assert "rdr.rerun" in edges["rdr.plan"] and "rdr.train" not in edges["rdr.plan"]  # the dry run asks run()'s rule
     assert "rdr.train" not in edges["rdr.runs"]  # a finished run's parts come from rdr.build, as the loop's do

@@ -15,8 +15,10 @@ import torch
 
 import rdr.buffer
 import rdr.lifecycle as lifecycle
+import rdr.signals as signals
 import rdr.train as train
 from rdr import checkpoint
+from rdr.outcomes import StorageFailed
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = ["wall_time_s", "env_steps_per_s"]
@@ -142,7 +144,7 @@ def test_a_run_stopped_before_its_first_train_row_resumes_without_a_warning(tiny
 def test_every_preemption_signal_and_ctrl_c_waits_for_the_step_to_end(signum, monkeypatch):
     """The signals the subprocess test above does not send take the same path: a flag the loop acts on."""
     before = signal.getsignal(signum)
-    with lifecycle.PreemptionGuard() as guard:
+    with signals.PreemptionGuard() as guard:
         os.kill(os.getpid(), signum)
         assert guard.signal == signum  # noted, nothing raised: the checkpoint waits for the end of the step
     assert signal.getsignal(signum) == before
@@ -160,7 +162,7 @@ def test_a_second_ctrl_c_stops_the_run_at_once_and_records_it_interrupted(tiny, 
     monkeypatch.setattr(train.Trainer, "log_eval", two_ctrl_c)
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
     try:
-        with pytest.raises(lifecycle.RunInterrupted):
+        with pytest.raises(signals.RunInterrupted):
             lifecycle.run(lifecycle.to_config(tiny("keep_checkpoint=true")), tmp_path)
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the guard put it back
     finally:
@@ -208,7 +210,7 @@ def test_a_failed_checkpoint_write_keeps_the_previous_checkpoint(tiny, tmp_path,
         original(*args)
 
     monkeypatch.setattr(train.checkpoint, "write", fail_on_second)
-    with pytest.raises(lifecycle.StorageFailed, match=f"(?s)at step 200 .*{error.strerror}; the previous checkpoint "
+    with pytest.raises(StorageFailed, match=f"(?s)at step 200 .*{error.strerror}; the previous checkpoint "
                                                       "is intact.*records the run as failed.*rerun the same command"):
         lifecycle.run(cfg, tmp_path)
     record = json.loads((tmp_path / "result.json").read_text())

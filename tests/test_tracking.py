@@ -19,6 +19,7 @@ from hydra.errors import MissingConfigException
 import rdr.lifecycle as lifecycle
 from rdr import tracking
 from rdr.identity import identity_of
+from rdr.outcomes import StopRun
 from rdr.run_record import Status
 from rdr.train import Diverged
 from rdr.validation import ConfigError, validate
@@ -249,7 +250,7 @@ class Deferred(Recorder):
 
 @pytest.mark.parametrize(("error", "status", "sent"), [
     (RuntimeError, "failed", [20]), (KeyboardInterrupt, "interrupted", [20]), (None, "completed", [20, 40]),
-    (lambda: lifecycle.StopRun(Status.PRUNED, "below the threshold"), "pruned", [20, 40]),
+    (lambda: StopRun(Status.PRUNED, "below the threshold"), "pruned", [20, 40]),
     (lambda: Diverged("actor loss is nan"), "diverged", [20])])  # as result.json records it, not failed
 def test_writers_are_closed_with_the_way_the_run_ended_and_get_only_committed_rows(error, status, sent):
     """A deferred backend (W&B, MLflow) gets the rows a checkpoint committed; the rest only if the run ended for good

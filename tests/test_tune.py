@@ -19,7 +19,7 @@ from optuna.trial import TrialState
 from analysis import cli as analysis_cli
 from analysis.runs import load_runs
 from analysis.tune import history_figure
-from rdr.lifecycle import StopRun
+from rdr.outcomes import StopRun
 from rdr.tune import study as studies
 from rdr.tune.__main__ import main as tune_main
 from rdr.tune.score import REFERENCES, normalised_return

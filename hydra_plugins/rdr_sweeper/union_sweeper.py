@@ -71,7 +71,7 @@ class UnionSweeper(BasicSweeper):
 
     def sweep(self, arguments: list[str]):
         from rdr import plan, plan_text, progress
-        from rdr.lifecycle import StorageFailed
+        from rdr.outcomes import StorageFailed
         from rdr.validation import check_resolves
 
         self._jobs = self.expand(arguments)

@@ -25,6 +25,7 @@ from optuna.trial import TrialState
 
 import rdr.hydra_config
 from rdr import lifecycle
+from rdr.outcomes import StopRun
 from rdr.run_record import Status
 from rdr.tune.score import normalised_return
 from rdr.tune.space import Param, SpecError
@@ -202,7 +203,7 @@ class PruningSink:
         step = int(row["step"])
         self.trial.report(self.score(row["return_mean"]), self.offset + step)
         if step < self.total_steps and self.trial.should_prune():
-            raise lifecycle.StopRun(Status.PRUNED,
+            raise StopRun(Status.PRUNED,
                                     f"pruned at step {step}: below the pruner's threshold of the other trials")
 
 
@@ -217,7 +218,7 @@ def objective(plan: Plan, trial: optuna.Trial) -> float:
         sink = PruningSink(trial, offset, total, lambda ret, env=cfg.env.name: plan.score(env, ret))
         try:
             final = lifecycle.run(cfg, run_dir, sinks=[sink])
-        except lifecycle.StopRun as stop:
+        except StopRun as stop:
             raise optuna.TrialPruned(str(stop)) from None
         scores.append(plan.score(cfg.env.name, final))
         offset += total
