@@ -201,6 +201,7 @@ class ProjectLoop:
         from rdr.config.schema import actor_count
         from rdr.loop.train import Trainer
         from rdr.run.lifecycle import seed_everything
+        from rdr.setup.build import run_parts
         from rdr.storage.records import RunDirectory
 
         cfg = compose(*overrides, "budget=smoke", f"budget.total_steps={total_steps}",
@@ -210,8 +211,8 @@ class ProjectLoop:
         self.cfg = cfg
         seed_everything(cfg.seed)
         path = Path(tempfile.mkdtemp(prefix="run-", dir=root))
-        self.trainer = Trainer(cfg, actor_count(cfg.n_actors, cfg.algo.default_actors), torch.device("cpu"),
-                               RunDirectory(path))
+        parts = run_parts(cfg, actor_count(cfg.n_actors, cfg.algo.default_actors), torch.device("cpu"))
+        self.trainer = Trainer(cfg, parts, RunDirectory(path))
         if lever is not None:
             lever(self.trainer.agent)
 

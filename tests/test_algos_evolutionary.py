@@ -40,6 +40,7 @@ from rdr.envs import make_env
 from rdr.learning.nets import ActorEnsemble
 from rdr.learning.population import SepCEM, SepCMAES
 from rdr.loop.train import Trainer
+from rdr.setup.build import run_parts
 from rdr.setup.validation import validate
 from rdr.storage.buffer import Batch, ReplayBuffer
 from rdr.storage.records import RunDirectory
@@ -167,7 +168,7 @@ def test_step_accounting_in_the_training_loop(tmp_path: Path, monkeypatch) -> No
                  "budget.checkpoint_every=1000", "progress=false"]
     cfg = OmegaConf.to_object(compose_config(*overrides))
     n_actors, device = validate(cfg)
-    trainer = Trainer(cfg, n_actors, device, RunDirectory(tmp_path))
+    trainer = Trainer(cfg, run_parts(cfg, n_actors, device), RunDirectory(tmp_path))
     agent = trainer.agent
     episodes, phases, calls = [], [], {"critic": 0, "actor": 0}
     end, phase = agent.on_episode_end, agent.gradient_phase

@@ -112,8 +112,10 @@ def test_the_imports_form_no_cycle():
 
 def test_the_lifecycle_is_what_the_entry_points_call_and_the_loop_knows_none_of_them():
     edges = graph()
-    for caller in ("rdr.commands.launch", "rdr.commands.plan", "rdr.tune.study"):
+    for caller in ("rdr.commands.launch", "rdr.tune.study"):
         assert "rdr.run.lifecycle" in edges[caller] and "rdr.loop.train" not in edges[caller], caller
+    # the dry run asks run()'s rule
+    assert "rdr.run.rerun" in edges["rdr.commands.plan"] and "rdr.loop.train" not in edges["rdr.commands.plan"]
     # a finished run's parts come from rdr.setup.build, as the loop's do
     assert "rdr.loop.train" not in edges["rdr.setup.loading"]
 

@@ -20,6 +20,7 @@ import rdr.run.lifecycle as lifecycle
 from rdr.config.identity import identity_of
 from rdr.loop.train import Diverged
 from rdr.recording import tracking
+from rdr.run.outcomes import StopRun
 from rdr.setup.validation import ConfigError, validate
 from rdr.storage.run_record import Status
 
@@ -249,7 +250,7 @@ class Deferred(Recorder):
 
 @pytest.mark.parametrize(("error", "status", "sent"), [
     (RuntimeError, "failed", [20]), (KeyboardInterrupt, "interrupted", [20]), (None, "completed", [20, 40]),
-    (lambda: lifecycle.StopRun(Status.PRUNED, "below the threshold"), "pruned", [20, 40]),
+    (lambda: StopRun(Status.PRUNED, "below the threshold"), "pruned", [20, 40]),
     (lambda: Diverged("actor loss is nan"), "diverged", [20])])  # as result.json records it, not failed
 def test_writers_are_closed_with_the_way_the_run_ended_and_get_only_committed_rows(error, status, sent):
     """A deferred backend (W&B, MLflow) gets the rows a checkpoint committed; the rest only if the run ended for good

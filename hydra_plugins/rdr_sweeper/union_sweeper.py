@@ -71,7 +71,7 @@ class UnionSweeper(BasicSweeper):
 
     def sweep(self, arguments: list[str]):
         from rdr.commands import plan, plan_text, sweep_progress
-        from rdr.run.lifecycle import StorageFailed
+        from rdr.run.outcomes import StorageFailed
         from rdr.setup.validation import check_resolves
 
         self._jobs = self.expand(arguments)

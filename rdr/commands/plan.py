@@ -23,7 +23,7 @@ from rdr.config.identity import RunDirectoryConflict, identity_of
 from rdr.config.rates import PROCESS_START_S, SLURM_START_S, Rate, reference_rate
 from rdr.config.schema import Config, actor_count, cpu_count
 from rdr.messages.wording import plural
-from rdr.run.lifecycle import skip_reason
+from rdr.run.rerun import skip_reason
 from rdr.setup.validation import resolve_device, task_config
 from rdr.storage import checkpoint, migrate
 from rdr.storage.records import RESULT, RunDirectory, read_record, run_dirs_under

@@ -3,7 +3,7 @@
 It knows no algorithm: it calls `agent.act`, `agent.update` after each env step past the random start
 steps, `agent.on_episode_end`, and `agent.eval_act` for evaluation. It knows no run directory's history
 either: deciding whether to train, resume or skip, and recording how the run ended, is the lifecycle's
-(rdr/run/lifecycle.py), which builds a Trainer and calls `train`.
+(rdr/run/lifecycle.py), which has rdr.setup.build make the run's parts, hands them to a Trainer and calls `train`.
 """
 
 from __future__ import annotations
@@ -23,12 +23,10 @@ from rdr.config.identity import identity_of
 from rdr.config.schema import Config
 from rdr.envs.state import env_state, restore_env_state
 from rdr.loop.progress_bar import run_progress
-from rdr.recording.actor_eval import ActorScorer
 from rdr.recording.trajectory_log import record_trajectories, save_trajectories, supported, trajectory_file
 from rdr.setup import devices
-from rdr.setup.build import env_spec, make_agent, make_run_env
+from rdr.setup.build import RunParts
 from rdr.storage import checkpoint
-from rdr.storage.buffer import ReplayBuffer
 from rdr.storage.records import RunDirectory
 from rdr.storage.run_record import Status, final_return
 
@@ -79,41 +77,23 @@ class Progress:
 
 
 class Trainer:
-    def __init__(self, cfg: Config, n_actors: int, device: torch.device, run_dir: RunDirectory,
-                 sinks: Sequence[RowSink] = ()) -> None:
-        self.cfg, self.budget, self.run_dir, self.device = cfg, cfg.budget, run_dir, device
+    """The loop over what it is handed (`parts`: rdr.setup.build.run_parts, or fakes in a test); the config gives its
+    budget, seeds and recording settings."""
+
+    def __init__(self, cfg: Config, parts: RunParts, run_dir: RunDirectory, sinks: Sequence[RowSink] = ()) -> None:
+        self.cfg, self.budget, self.run_dir = cfg, cfg.budget, run_dir
         self.sinks = list(sinks)
         self.on_checkpoint: list[Callable[[int], None]] = []  # told the step of every committed checkpoint
-        self.env = make_run_env(cfg, cfg.seed)
-        self.eval_env = self.make_eval_env()
-        spec = env_spec(self.env)
-        self.agent = make_agent(cfg, spec, n_actors, device)
-        self.actor_scorer = self.make_actor_scorer(n_actors)
-        self.identity = identity_of(cfg, n_actors, device.type)
-        if cfg.compile:
-            self.agent.compile()
-        capacity = min(cfg.algo.buffer_size, self.budget.total_steps)
-        self.buffer = ReplayBuffer(spec.obs_dim, spec.act_dim, capacity, device)
+        self.env, self.eval_env, self.make_eval_env = parts.env, parts.eval_env, parts.make_eval_env
+        self.agent, self.buffer, self.actor_scorer = parts.agent, parts.buffer, parts.actor_scorer
+        self.device = self.agent.device
+        self.identity = identity_of(cfg, self.agent.n_actors, self.device.type)
         self.progress = Progress()
         self.eval_rows: list[tuple[int, float]] = []
         self.diversity_states: torch.Tensor | None = None
         self.obs, _ = self.env.reset(seed=cfg.seed)
         self.last_eval = math.nan
         self.started_at: float | None = None  # perf_counter() when train() began
-
-    def make_eval_env(self) -> gym.Env:
-        """An env as the evaluation's: the task and settings of the run, seeded seed + 100."""
-        return make_run_env(self.cfg, self.cfg.seed + 100)
-
-    def make_actor_scorer(self, n_actors: int) -> ActorScorer | None:
-        """Each actor scored alone at evaluations (rdr/recording/actor_eval.py); None for one actor, or when turned
-        off."""
-        cfg, b = self.cfg, self.budget
-        episodes = b.eval_episodes if cfg.actor_eval_episodes is None else cfg.actor_eval_episodes
-        if n_actors < 2 or episodes == 0:
-            return None
-        return ActorScorer(self.make_eval_env, n_actors, episodes, cfg.actor_eval_every, cfg.seed + 100,
-                           b.total_steps, b.final_window)
 
     # ----- checkpointing ----------------------------------------------------------------------------
     def state(self) -> dict:
@@ -232,7 +212,8 @@ class Trainer:
         row.update(wall_time_s=elapsed, env_steps_per_s=steps_per_second)
         row.update(self.diversity())
         if self.actor_scorer is not None:
-            row.update(self.actor_scorer.columns(self.agent, step, self.diversity_states.to(self.agent.device)))
+            row.update(self.actor_scorer.columns(self.agent.diagnostics, step,
+                                                 self.diversity_states.to(self.agent.device)))
         self.emit("eval", row)
 
     def emit(self, kind: str, row: dict[str, float]) -> None:
@@ -266,7 +247,7 @@ class Trainer:
             gen = torch.Generator().manual_seed(self.cfg.seed + 1)
             idx = torch.randint(0, self.buffer.size, (DIVERSITY_BATCH,), generator=gen)
             self.diversity_states = self.buffer.data["obs"][idx.to(self.buffer.device)].cpu()
-        return self.agent.diversity(self.diversity_states.to(self.agent.device))
+        return self.agent.diagnostics.diversity(self.diversity_states.to(self.agent.device))
 
     def final_return(self) -> float:
         return final_return(self.eval_rows, self.budget.total_steps, self.budget.final_window)
