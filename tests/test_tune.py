@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
-from analysis.tune import history_figure
 from helpers import ROOT
 from optuna.trial import TrialState
 
 from analysis import cli as analysis_cli
 from analysis.runs import load_runs
+from analysis.tune_report import history_figure
 from rdr.run.outcomes import StopRun
 from rdr.tune import study as studies
 from rdr.tune.__main__ import main as tune_main
