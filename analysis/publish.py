@@ -18,7 +18,7 @@ from pathlib import Path
 
 from rdr.storage.digests import completed_run_problems
 from rdr.storage.records import RESULT, RunRecordUnreadable, read_record, run_dirs_under
-from rdr.storage.run_record import RunRecord, Status, as_record
+from rdr.storage.run_record import RunRecord, Status
 
 PUBLISHED = ("result.json", "eval.csv", "train.csv")
 PUBLISHED_DIRS = ("trajectories", ".hydra")
@@ -37,9 +37,9 @@ def published_files(run_dir: Path) -> list[Path]:
     return names
 
 
-def vouched_published(record: RunRecord | dict) -> list[str]:
+def vouched_published(record: RunRecord) -> list[str]:
     """The vouched files (result.json's ``files``) that are published: all but the weights."""
-    return [name for name in as_record(record).files or {} if name.split("/")[0] in (*PUBLISHED, *PUBLISHED_DIRS)]
+    return [name for name in record.files or {} if name.split("/")[0] in (*PUBLISHED, *PUBLISHED_DIRS)]
 
 
 def _copy(source: Path, target: Path) -> bool:

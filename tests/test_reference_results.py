@@ -15,6 +15,7 @@ from analysis.cli import main
 from analysis.publish import PUBLISHED, vouched_published
 from rdr.storage.digests import completed_run_problems
 from rdr.storage.records import run_dirs_under
+from rdr.storage.run_record import as_record
 
 RESULTS = ROOT / "results" / "reference"
 RECORDS = RESULTS / "records"
@@ -40,9 +41,9 @@ def test_records_are_complete_and_pass_their_digests():
         assert record["status"] == "completed", run
         assert record["git_dirty"] is False and record["git_commit"], run  # trained from committed code
         assert all((run / name).is_file() for name in PUBLISHED), run
-        published = vouched_published(record)
+        published = vouched_published(as_record(record))
         assert {"eval.csv", "train.csv"} <= set(published), run
-        assert completed_run_problems(run, record, only=published) == [], run
+        assert completed_run_problems(run, as_record(record), only=published) == [], run
 
 
 def _returns(run_dir):

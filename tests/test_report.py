@@ -15,6 +15,7 @@ from analysis.grids import N_SEEDS, TABLES
 from analysis.publish import publish, vouched_published
 from analysis.stats import welch_pvalue
 from analysis.sweep_plan import read_plans
+from rdr.storage.run_record import as_record
 
 DARC_BASE, DARC_RDR = seed_values(-16.0, 0.5, 3), seed_values(-10.0, 0.5, 3)
 
@@ -161,7 +162,7 @@ def test_publish_copies_records_not_weights_and_never_overwrites(tmp_path):
     (run / "agent.pt").write_bytes(b"weights")
     record = json.loads((run / "result.json").read_text())
     record["files"] = {"eval.csv": {}, "agent.pt": {}}
-    assert vouched_published(record) == ["eval.csv"]
+    assert vouched_published(as_record(record)) == ["eval.csv"]
     dest = tmp_path / "published"
     assert publish(root, dest) == 4  # result.json, eval.csv, train.csv, .hydra/overrides.yaml; no agent.pt
     copied = dest / run.relative_to(root)

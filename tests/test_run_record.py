@@ -20,7 +20,7 @@ from rdr.run import lifecycle
 from rdr.storage import attempts
 from rdr.storage.digests import completed_run_problems, vouched_files
 from rdr.storage.records import RunDirectory, RunRecordUnreadable, read_record
-from rdr.storage.run_record import Attempt, ResumedFrom, RunRecord, Status, final_return, migrated
+from rdr.storage.run_record import Attempt, ResumedFrom, RunRecord, Status, as_record, final_return, migrated
 
 LEGACY = ROOT / "tests" / "data" / "legacy_runs"
 STORED = sorted([*LEGACY.rglob("result.json"), *(ROOT / "results" / "reference" / "records").rglob("result.json")])
@@ -174,7 +174,7 @@ def test_every_reader_gives_the_legacy_runs_final_return_bit_for_bit(tmp_path):
         assert runs[run_dir].final_return == record["final_return"]
         copy = shutil.copytree(run_dir, tmp_path / str(k))
         record["files"], record["files_sha256"] = vouched_files(copy)  # as a completed record holds them
-        assert completed_run_problems(copy, record) == []
+        assert completed_run_problems(copy, as_record(record)) == []
         record["final_return"] = math.nextafter(record["final_return"], math.inf)
-        (problem,) = completed_run_problems(copy, record)
+        (problem,) = completed_run_problems(copy, as_record(record))
         assert "the record was changed after the run wrote it" in problem

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from rdr.storage.records import AGENT, EVAL, FILES_KEY, RESULT, TRAIN, files_digest, whole_rows
-from rdr.storage.run_record import RunRecord, as_record, final_return
+from rdr.storage.run_record import RunRecord, final_return
 
 TRAJECTORIES = "trajectories"
 RESTORE_REMEDY = ("Restore {file} from a backup, or move {run} away and rerun the run's command to train it again "
@@ -71,12 +71,10 @@ def file_problem(run_dir: Path, name: str, vouched: dict[str, Any]) -> str | Non
             "or changed after the run wrote it")
 
 
-def completed_run_problems(run_dir: Path, record: RunRecord | dict[str, Any],
-                           only: Collection[str] | None = None) -> list[str]:
+def completed_run_problems(run_dir: Path, record: RunRecord, only: Collection[str] | None = None) -> list[str]:
     """Every file of a completed run (or of `only` those) that is not what its result.json vouches for, one line
     each with the remedy, and a final_return other than its eval.csv's; for a record without digests (written
     before they existed), eval.csv's rows against the run's budget."""
-    record = as_record(record)
     vouched = record.files
     if vouched is None:
         found = {EVAL: _legacy_eval_problem(run_dir, record)}
