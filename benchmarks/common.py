@@ -198,6 +198,7 @@ class ProjectLoop:
 
     def __init__(self, overrides: Sequence[str], total_steps: int, start_steps: int, root: Path,
                  lever: Callable[[object], None] | None = None) -> None:
+        from rdr.config.identity import identity_of
         from rdr.config.schema import actor_count
         from rdr.loop.train import Trainer
         from rdr.run.lifecycle import seed_everything
@@ -211,8 +212,9 @@ class ProjectLoop:
         self.cfg = cfg
         seed_everything(cfg.seed)
         path = Path(tempfile.mkdtemp(prefix="run-", dir=root))
-        parts = run_parts(cfg, actor_count(cfg.n_actors, cfg.algo.default_actors), torch.device("cpu"))
-        self.trainer = Trainer(cfg, parts, RunDirectory(path))
+        n_actors = actor_count(cfg.n_actors, cfg.algo.default_actors)
+        parts = run_parts(cfg, n_actors, torch.device("cpu"))
+        self.trainer = Trainer(cfg, parts, RunDirectory(path), identity_of(cfg, n_actors, "cpu"))
         if lever is not None:
             lever(self.trainer.agent)
 

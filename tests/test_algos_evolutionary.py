@@ -36,6 +36,7 @@ from omegaconf import OmegaConf
 import rdr.algos.evolutionary as evolutionary
 from rdr.algos import agent_class
 from rdr.algos.evolutionary import CEMRL, CEPG, CMAES, CEPGConfig, CMAESConfig, load_vectors, parameter_vectors
+from rdr.config.identity import identity_of
 from rdr.envs import make_env
 from rdr.learning.nets import ActorEnsemble
 from rdr.learning.population import SepCEM, SepCMAES
@@ -168,7 +169,7 @@ def test_step_accounting_in_the_training_loop(tmp_path: Path, monkeypatch) -> No
                  "budget.checkpoint_every=1000", "progress=false"]
     cfg = OmegaConf.to_object(compose_config(*overrides))
     n_actors, device = validate(cfg)
-    trainer = Trainer(cfg, run_parts(cfg, n_actors, device), RunDirectory(tmp_path))
+    trainer = Trainer(cfg, run_parts(cfg, n_actors, device), RunDirectory(tmp_path), identity_of(cfg, n_actors, "cpu"))
     agent = trainer.agent
     episodes, phases, calls = [], [], {"critic": 0, "actor": 0}
     end, phase = agent.on_episode_end, agent.gradient_phase

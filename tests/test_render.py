@@ -15,6 +15,7 @@ import rdr.loop.train as train
 import rdr.run.lifecycle as lifecycle
 from rdr.algos import agent_class
 from rdr.commands import render
+from rdr.config.identity import identity_of
 from rdr.setup.build import env_spec, make_run_env, run_parts
 from rdr.setup.loading import agent_file, load_agent, load_config
 from rdr.storage.checkpoint import read_agent
@@ -85,7 +86,8 @@ def test_load_agent_takes_a_completed_runs_agent_pt_and_an_unfinished_runs_check
 def test_make_run_env_gives_the_trainers_task(tmp_path):
     """per_seed tasks: the env rebuilt from the config has the task the run trained and was evaluated on."""
     cfg = lifecycle.to_config(compose_config(*TINY, "env.task_mode=per_seed", "seed=3"))
-    trainer = train.Trainer(cfg, run_parts(cfg, 2, torch.device("cpu")), RunDirectory(tmp_path))
+    trainer = train.Trainer(cfg, run_parts(cfg, 2, torch.device("cpu")), RunDirectory(tmp_path),
+                            identity_of(cfg, 2, "cpu"))
     rebuilt = make_run_env(cfg, cfg.seed + 100)
     np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.eval_env.unwrapped.goal)
     np.testing.assert_array_equal(rebuilt.unwrapped.goal, trainer.env.unwrapped.goal)

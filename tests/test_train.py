@@ -16,7 +16,7 @@ from helpers import ROOT, SMOKE, compose_config
 
 import rdr.loop.train as train
 import rdr.run.lifecycle as lifecycle
-from rdr.config.identity import RunDirectoryConflict
+from rdr.config.identity import RunDirectoryConflict, identity_of
 from rdr.envs import make_env
 from rdr.setup.build import run_parts
 from rdr.setup.validation import ConfigError, validate
@@ -89,7 +89,8 @@ def test_every_evaluation_reseeds_the_evaluation_env(tiny, tmp_path):
     steps meets the same tasks. Random goals and a policy that stands still: return = -50 ||goal||."""
     cfg = lifecycle.to_config(tiny("env.task_mode=per_episode", "budget.total_steps=200", "budget.eval_episodes=3",
                                "seed=7"))
-    trainer = train.Trainer(cfg, run_parts(cfg, 2, torch.device("cpu")), RunDirectory(tmp_path))
+    trainer = train.Trainer(cfg, run_parts(cfg, 2, torch.device("cpu")), RunDirectory(tmp_path),
+                            identity_of(cfg, 2, "cpu"))
     trainer.agent.eval_act = lambda obs: np.zeros(2, np.float32)
     trainer.train()
     rows = pd.read_csv(tmp_path / "eval.csv")
@@ -212,7 +213,8 @@ def test_termination_masks_the_bootstrap_and_truncation_does_not(tiny, horizon, 
     cfg = lifecycle.to_config(tiny("env.id=RDRTest/EndsAtSeven-v0", "env.task_mode=null",
                                f"env.max_episode_steps={horizon}", "budget.total_steps=120",
                                "budget.start_steps=100", "budget.eval_every=20", "budget.final_window=20"))
-    trainer = train.Trainer(cfg, run_parts(cfg, 2, torch.device("cpu")), RunDirectory(tmp_path))
+    trainer = train.Trainer(cfg, run_parts(cfg, 2, torch.device("cpu")), RunDirectory(tmp_path),
+                            identity_of(cfg, 2, "cpu"))
     trainer.train()
     length = min(horizon, 7)
     not_done = trainer.buffer.data["not_done"][: trainer.buffer.size].numpy()

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from rdr.config.identity import identity_of
 from rdr.config.schema import AlgoConfig, BudgetConfig, Config, EnvConfig
 from rdr.loop.train import DIVERSITY_BATCH, Trainer
 from rdr.setup.build import RunParts
@@ -82,7 +83,7 @@ def config(**budget: int) -> Config:
 def trainer_of(cfg: Config, path: Path, sinks=()) -> Trainer:
     parts = RunParts(env=CountingEnv(), eval_env=CountingEnv(), make_eval_env=CountingEnv, agent=CountingAgent(),
                      buffer=ReplayBuffer(2, 1, cfg.budget.total_steps, torch.device("cpu")))
-    return Trainer(cfg, parts, RunDirectory(path), sinks)
+    return Trainer(cfg, parts, RunDirectory(path), identity_of(cfg, 1, "cpu"), sinks)
 
 
 def test_the_loop_updates_after_the_start_steps_and_evaluates_on_the_budgets_schedule(tmp_path):

@@ -19,7 +19,6 @@ import numpy as np
 import torch
 
 from rdr.algos import Agent
-from rdr.config.identity import identity_of
 from rdr.config.schema import Config
 from rdr.envs.state import env_state, restore_env_state
 from rdr.loop.progress_bar import run_progress
@@ -78,16 +77,17 @@ class Progress:
 
 class Trainer:
     """The loop over what it is handed (`parts`: rdr.setup.build.run_parts, or fakes in a test); the config gives its
-    budget, seeds and recording settings."""
+    budget, seeds and recording settings, `identity` the experiment its checkpoints belong to."""
 
-    def __init__(self, cfg: Config, parts: RunParts, run_dir: RunDirectory, sinks: Sequence[RowSink] = ()) -> None:
+    def __init__(self, cfg: Config, parts: RunParts, run_dir: RunDirectory, identity: dict,
+                 sinks: Sequence[RowSink] = ()) -> None:
         self.cfg, self.budget, self.run_dir = cfg, cfg.budget, run_dir
         self.sinks = list(sinks)
         self.on_checkpoint: list[Callable[[int], None]] = []  # told the step of every committed checkpoint
         self.env, self.eval_env, self.make_eval_env = parts.env, parts.eval_env, parts.make_eval_env
         self.agent, self.buffer, self.actor_scorer = parts.agent, parts.buffer, parts.actor_scorer
         self.device = self.agent.device
-        self.identity = identity_of(cfg, self.agent.n_actors, self.device.type)
+        self.identity = identity  # the run's (rdr.config.identity.identity_of), which its checkpoints carry
         self.progress = Progress()
         self.eval_rows: list[tuple[int, float]] = []
         self.diversity_states: torch.Tensor | None = None

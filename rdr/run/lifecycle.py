@@ -87,7 +87,7 @@ def run(cfg: DictConfig | Config, run_dir: str | Path | None = None, sinks: Sequ
                     torch.set_num_threads(config.threads)
 
                 def build() -> Trainer:
-                    return _build(directory, config, n_actors, placed, sinks)
+                    return _build(directory, config, n_actors, placed, identity, sinks)
 
                 # verifies everything a resume reads, and restores it, before anything is changed
                 found = None if config.retry == "restart" else checkpoint.find(
@@ -109,11 +109,11 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def _build(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device,
+def _build(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict,
            sinks: Sequence[RowSink]) -> Trainer:
     """A trainer for the run as it starts from step 0 (seeded; it touches no file)."""
     seed_everything(cfg.seed)
-    return Trainer(cfg, run_parts(cfg, n_actors, device), directory, sinks)
+    return Trainer(cfg, run_parts(cfg, n_actors, device), directory, identity, sinks)
 
 
 def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch.device, identity: dict,
