@@ -1,4 +1,4 @@
-"""A full queue on the one-node SLURM cluster (issue 30): one array of many smoke jobs behind array_parallelism=2.
+"""A full queue on the one-node SLURM cluster: one array of many smoke jobs behind array_parallelism=2.
 
 Every job completes; the watchdog asks squeue once per poll, one call naming only the array whatever the job count
 (counted by a `squeue` on the sweep's PATH that logs each call, then runs the real one); the dry run's wall-clock
