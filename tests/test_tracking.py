@@ -20,7 +20,8 @@ import rdr.run.lifecycle as lifecycle
 from rdr.config.identity import identity_of
 from rdr.loop.train import Diverged
 from rdr.recording import tracking
-from rdr.run.outcomes import StopRun
+from rdr.run.outcomes import StopRun, status_of
+from rdr.run.signals import Preempted
 from rdr.setup.validation import ConfigError, validate
 from rdr.storage.run_record import Status
 
@@ -188,10 +189,10 @@ def test_after_a_hard_kill_wandb_logs_again_the_rows_the_dead_attempt_never_save
     pd.DataFrame({"step": [20, 40, 60, 80], "update": [1, 2, 3, 4], "loss": [0.5, 0.4, 0.3, 0.2]}).to_csv(
         run_dir / "train.csv", index=False)
     pd.DataFrame({"step": [40, 80], "return_mean": [-3.0, -2.0]}).to_csv(run_dir / "eval.csv", index=False)
-    with tracking.open_trackers(cfg, run_dir, 40):  # the earlier attempt: it logs the rows up to 40 and finishes
+    with tracking.open_trackers(cfg, run_dir, 40, status_of):  # the earlier attempt: logs the rows to 40, finishes
         pass
     (run_dir / tracking.WANDB_SAVED).unlink()  # W&B's own file is what counts offline
-    with pytest.raises(RuntimeError), tracking.open_trackers(cfg, run_dir, 80) as trackers:
+    with pytest.raises(RuntimeError), tracking.open_trackers(cfg, run_dir, 80, status_of) as trackers:
         trackers("train", {"step": 100, "update": 5, "loss": 0.1})  # not committed by a checkpoint: never sent
         raise RuntimeError("the attempt fails")
     assert (run_dir / tracking.WANDB_SAVED).read_text() == "80"
@@ -234,7 +235,7 @@ class Recorder(Broken):
 def test_a_backend_failing_mid_run_warns_once_and_the_others_go_on(caplog):
     broken, recorder = Broken(), Recorder()
     with caplog.at_level(logging.WARNING, logger="rdr.recording.tracking"), tracking.Trackers(
-            {"wandb": broken, "tensorboard": recorder}) as trackers:
+            {"wandb": broken, "tensorboard": recorder}, status_of) as trackers:
         for step in (10, 20, 30):
             trackers("train", {"step": step, "loss": 1.0})
     assert [r.getMessage() for r in caplog.records if "logger=wandb" in r.getMessage()] == [
@@ -251,13 +252,14 @@ class Deferred(Recorder):
 @pytest.mark.parametrize(("error", "status", "sent"), [
     (RuntimeError, "failed", [20]), (KeyboardInterrupt, "interrupted", [20]), (None, "completed", [20, 40]),
     (lambda: StopRun(Status.PRUNED, "below the threshold"), "pruned", [20, 40]),
-    (lambda: Diverged("actor loss is nan"), "diverged", [20])])  # as result.json records it, not failed
+    (lambda: Diverged("actor loss is nan"), "diverged", [20]), (lambda: Preempted(15, 20), "interrupted", [20]),
+    (lambda: SystemExit(3), "failed", [20])])  # as result.json records it (rdr.run.outcomes.ENDINGS)
 def test_writers_are_closed_with_the_way_the_run_ended_and_get_only_committed_rows(error, status, sent):
     """A deferred backend (W&B, MLflow) gets the rows a checkpoint committed; the rest only if the run ended for good
     (completed, or pruned: not failed, so the tuner's pruned trials are not counted as crashes)."""
     recorder, deferred = Recorder(), Deferred()
     with pytest.raises(BaseException) if error else contextlib.nullcontext(), \
-            tracking.Trackers({"tensorboard": recorder, "mlflow": deferred}) as trackers:
+            tracking.Trackers({"tensorboard": recorder, "mlflow": deferred}, status_of) as trackers:
         trackers("train", {"step": 20})
         trackers.commit(20)
         trackers("train", {"step": 40})

@@ -28,7 +28,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager, nullcontext, suppress
 from dataclasses import dataclass
 from functools import lru_cache
@@ -437,12 +437,19 @@ BACKENDS = {"tensorboard": TensorBoard, "wandb": Wandb, "mlflow": Mlflow}
 
 
 # ----- the sink -------------------------------------------------------------------------------------
-class Trackers:
-    """The open backends as one RowSink; a context manager that closes them however the run ends. A deferred
-    backend gets a row once `commit(step)` (a checkpoint) covers it, and only a row past what it held when opened."""
+StatusOf = Callable[[BaseException | None], Status]  # how a run that raised (or not: None) ends
 
-    def __init__(self, backends: dict[str, Backend], held: dict[str, dict[str, int]] | None = None) -> None:
+
+class Trackers:
+    """The open backends as one RowSink; a context manager that closes them however the run ends, with the status
+    `status_of` gives (rdr.run.outcomes.status_of: the status result.json records, from the one table of endings).
+    A deferred backend gets a row once `commit(step)` (a checkpoint) covers it, and only a row past what it held
+    when opened."""
+
+    def __init__(self, backends: dict[str, Backend], status_of: StatusOf,
+                 held: dict[str, dict[str, int]] | None = None) -> None:
         self.backends = backends
+        self.status_of = status_of
         self.held = held or {}
         self.pending: list[tuple[str, dict[str, float]]] = []
 
@@ -485,7 +492,7 @@ class Trackers:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
-        status = run_status(exc)
+        status = self.status_of(exc)
         if status in ENDED:  # every row it logged is final, committed or not
             self.commit(math.inf)
         for name, backend in list(self.backends.items()):
@@ -496,24 +503,12 @@ class Trackers:
         self.backends.clear()
 
 
-def run_status(exc: BaseException | None) -> Status:
-    """How a run that ended with `exc` closes its tracker runs: completed; the status an exception carries (StopRun:
-    pruned; Diverged: diverged); interrupted for preemption, Ctrl-C and SystemExit (BaseExceptions: the run stops
-    and resumes later); failed for any other error."""
-    if exc is None:
-        return Status.COMPLETED
-    carried = getattr(exc, "status", None)
-    if isinstance(carried, str) and carried in MLFLOW_STATUS:
-        return Status(carried)
-    return Status.FAILED if isinstance(exc, Exception) else Status.INTERRUPTED
-
-
-def open_trackers(cfg: Config, run_dir: Path, resume_step: int) -> Trackers:
-    """Open every selected backend for the run in `run_dir` (resuming from `resume_step`); a deferred one first gets
-    the CSV rows up to the checkpoint that it lacks. Opening is not forgiven: a backend that cannot start fails the
-    run before its first step, naming the backend."""
+def open_trackers(cfg: Config, run_dir: Path, resume_step: int, status_of: StatusOf) -> Trackers:
+    """Open every selected backend for the run in `run_dir` (resuming from `resume_step`), to be closed with the
+    status `status_of` gives; a deferred one first gets the CSV rows up to the checkpoint that it lacks. Opening is
+    not forgiven: a backend that cannot start fails the run before its first step, naming the backend."""
     run = tracked_run(cfg, run_dir, resume_step)
-    trackers = Trackers({})
+    trackers = Trackers({}, status_of)
     for name in selected(cfg):
         options, cls = getattr(cfg.logger, name), BACKENDS[name]
         try:

@@ -28,7 +28,7 @@ from rdr.loop.train import RowSink, Trainer
 from rdr.messages.wording import plural
 from rdr.recording import tracking
 from rdr.run import attempt_record, rerun
-from rdr.run.outcomes import Ended, StorageFailed, ending_of, storage_message
+from rdr.run.outcomes import Ended, StorageFailed, ending_of, status_of, storage_message
 from rdr.run.signals import PreemptionGuard
 from rdr.setup import devices
 from rdr.setup.build import run_parts
@@ -130,7 +130,7 @@ def _train_in(directory: RunDirectory, cfg: Config, n_actors: int, device: torch
             trainer = make_trainer()
             trainer.sinks.append(attempts.AttemptRecorder(directory, record))
             rerun.rewind(directory, found, record)
-            with tracking.open_trackers(cfg, directory.path, trainer.progress.step) as trackers:
+            with tracking.open_trackers(cfg, directory.path, trainer.progress.step, status_of) as trackers:
                 trainer.sinks.append(trackers)
                 trainer.on_checkpoint.append(trackers.commit)
                 trainer.train(after_step=guard.check)

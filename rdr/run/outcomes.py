@@ -85,9 +85,12 @@ class Ending:
     def matches(self, err: BaseException) -> bool:
         return isinstance(err, self.raised) or isinstance(err.__cause__, self.raised_from)
 
+    def status_of(self, err: BaseException) -> Status:
+        return err.status if self.status is None else self.status
+
     def record(self, record: RunRecord, ended: Ended) -> None:
         """Put how the run ended into its record (called while the exception is handled: its traceback)."""
-        record.end(ended.err.status if self.status is None else self.status, ended.step, now(), self.error(ended))
+        record.end(self.status_of(ended.err), ended.step, now(), self.error(ended))
         if self.failure:  # a completion that failed included, which then vouches for no file
             record.traceback, record.final_return = traceback.format_exc(), None
             record.files = record.files_sha256 = None
@@ -144,6 +147,12 @@ ENDINGS: tuple[Ending, ...] = (
 
 def ending_of(err: BaseException) -> Ending:
     return next(row for row in ENDINGS if row.matches(err))
+
+
+def status_of(err: BaseException | None) -> Status:
+    """The status result.json records for a run that raised `err` (None: it completed); the trackers close their
+    runs with it too (rdr.recording.tracking.Trackers)."""
+    return Status.COMPLETED if err is None else ending_of(err).status_of(err)
 
 
 def storage_message(directory: RunDirectory, err: BaseException, recorded: bool | None) -> str:
