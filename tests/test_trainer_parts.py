@@ -72,6 +72,9 @@ class CountingAgent:
     def diversity(self, obs: torch.Tensor) -> dict[str, float]:
         return {"states": float(obs.shape[0])}
 
+    def state_dict(self) -> dict[str, torch.Tensor]:  # what a checkpoint holds of it
+        return {"updates": torch.tensor(len(self.buffer_sizes))}
+
 
 def config(**budget: int) -> Config:
     settings = {"total_steps": 30, "start_steps": 10, "eval_every": 10, "eval_episodes": 2, "final_window": 10,
@@ -120,3 +123,22 @@ def test_checkpoints_on_the_budgets_cadence_but_not_at_the_last_step(tmp_path):
     trainer.save_checkpoint = lambda: saved.append(trainer.progress.step)
     trainer.train()
     assert saved == [10, 20]  # the completed run writes agent.pt instead
+
+
+def test_a_log_cut_under_the_run_is_put_back_at_the_next_checkpoint_with_one_warning(tmp_path, capsys):
+    """The checkpoint must vouch for the rows the run logged: eval.csv cut to its header between two checkpoints is
+    rewritten before the second one, and said once; train.csv, untouched, is not mentioned."""
+    trainer = trainer_of(config(checkpoint_every=10), tmp_path)
+    trainer.save_checkpoint = lambda: None  # the first 20 steps: no checkpoint
+    trainer.budget.total_steps = 20
+    trainer.train()
+    logged = (tmp_path / "eval.csv").read_bytes()
+    (tmp_path / "eval.csv").write_text(logged.decode().splitlines()[0] + "\n")
+    del trainer.save_checkpoint
+    trainer.save_checkpoint()
+    assert (tmp_path / "eval.csv").read_bytes() == logged
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
+    assert warnings == [f"warning: {tmp_path / 'eval.csv'} was changed while the run ran; rewritten with the rows "
+                        "the run logged"]
+    trainer.save_checkpoint()  # nothing changed since: no warning
+    assert "warning:" not in capsys.readouterr().err

@@ -9,7 +9,6 @@ either: deciding whether to train, resume or skip, and recording how the run end
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -130,10 +129,7 @@ class Trainer:
         failed save behind. A log changed under the run is put back first, so the checkpoint carries what it logged."""
         self.check_finite()
         try:
-            for log in (self.run_dir.eval_log, self.run_dir.train_log):
-                if log.repair():
-                    print(f"warning: {log.path} was changed while the run ran; rewritten with the rows the run "
-                          "logged", file=sys.stderr)
+            self.run_dir.repair_logs()
             checkpoint.write(self.run_dir, self.buffer, self.state(), self.identity, self.progress.step)
         except OSError as err:
             raise CheckpointError(f"could not write the checkpoint at step {self.progress.step} in "

@@ -37,10 +37,7 @@ def opening(cfg: Config, n_actors: int, device: torch.device, identity: dict, fo
 
 def complete(directory: RunDirectory, cfg: Config, trainer: Trainer, record: RunRecord) -> None:
     """Write agent.pt and the completed record, which vouches for the files a later command reads."""
-    for csv_log in (directory.eval_log, directory.train_log):
-        if csv_log.repair():
-            print(f"warning: {csv_log.path} was changed while the run ran; rewritten with the rows the run logged",
-                  file=sys.stderr)
+    directory.repair_logs()
     checkpoint.save(directory.agent_path, trainer.agent.state_dict())
     record.end(Status.COMPLETED, trainer.progress.step, now())
     record.final_return = trainer.final_return()

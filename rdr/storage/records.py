@@ -27,6 +27,7 @@ import os
 import platform
 import socket
 import subprocess
+import sys
 from collections.abc import Iterable
 from contextlib import contextmanager, suppress
 from importlib import metadata
@@ -446,6 +447,14 @@ class RunDirectory:
             for item in leftovers:
                 item.unlink()
             self.path.rmdir()
+
+    def repair_logs(self) -> None:
+        """Put eval.csv and train.csv back to the rows this run logged where something changed them under it (a
+        checkpoint or the completed record must vouch for what the run wrote), warning of each one put back."""
+        for csv_log in (self.eval_log, self.train_log):
+            if csv_log.repair():
+                print(f"warning: {csv_log.path} was changed while the run ran; rewritten with the rows the run "
+                      "logged", file=sys.stderr)
 
     def remove_checkpoint(self) -> None:
         self.checkpoint_path.unlink(missing_ok=True)
