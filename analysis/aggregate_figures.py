@@ -102,7 +102,7 @@ def improvement_figure(results: Sequence[PairAggregate], title: str) -> Figure:
 
 def improvement_frame(results: Sequence[PairAggregate]) -> pd.DataFrame:
     return pd.DataFrame.from_records(
-        {"pair": r.label, "tasks": r.n_tasks, "value": r.improvement.value, "low": r.improvement.low,
+        {"pair": r.label, "strata": r.n_tasks, "value": r.improvement.value, "low": r.improvement.low,
          "high": r.improvement.high}
         for r in results
     )

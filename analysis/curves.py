@@ -133,8 +133,23 @@ def curves_frame(curves: Sequence[Curve]) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-def curves_figure(curves: Sequence[Curve], column: str, reps: int = REPS) -> Figure:
-    """One panel per task (or panel value), one colour per cell across panels, one legend below."""
+def spans_decades(curves: Sequence[Curve], decades: float = 2.0) -> bool:
+    """Whether the lines reach ``decades`` orders of magnitude beyond where the closest to zero ends: early
+    returns far below the final ones flatten a linear axis to a line at its top."""
+    ends = [abs(float(c.mean[-1])) for c in curves if len(c.mean) and np.isfinite(c.mean[-1])]
+    peak = max((float(np.nanmax(np.abs(c.mean))) for c in curves if len(c.mean)), default=0.0)
+    return bool(ends) and peak > 10**decades * max(min(ends), 1e-12)
+
+
+def linear_threshold(curves: Sequence[Curve]) -> float:
+    """The symlog axis's linear range: the power of ten below the final value closest to zero."""
+    ends = [abs(float(c.mean[-1])) for c in curves if len(c.mean) and np.isfinite(c.mean[-1]) and c.mean[-1] != 0]
+    return 10.0 ** math.floor(math.log10(min(ends))) if ends else 1.0
+
+
+def curves_figure(curves: Sequence[Curve], column: str, reps: int = REPS, symlog: bool = False) -> Figure:
+    """One panel per task (or panel value), one colour per cell across panels, one legend below; ``symlog``: the
+    value axis linear near zero and logarithmic beyond (linear_threshold)."""
     panels = list(dict.fromkeys(c.panel for c in curves))
     labels = list(dict.fromkeys(c.label for c in curves))
     colors = {label: f"C{i % 10}" for i, label in enumerate(labels)}
@@ -151,6 +166,8 @@ def curves_figure(curves: Sequence[Curve], column: str, reps: int = REPS) -> Fig
             if c.n_runs > 1:  # one run: nothing to resample
                 ax.fill_between(c.steps, c.low, c.high, color=colors[c.label], alpha=0.2, linewidth=0)
         ax.set_title(panel, fontsize=9)
+        if symlog:
+            ax.set_yscale("symlog", linthresh=linear_threshold(curves))
         ax.set_xlabel("environment steps")
         ax.set_ylabel(textwrap.fill(column_label(column), _YLABEL_CHARS))
     for ax in axes[len(panels):]:

@@ -129,14 +129,20 @@ def diversity_curves(runs: Sequence[Run], metric: str, beta: float) -> Figure:
     return fig
 
 
+def mechanism_metrics(runs: Sequence[Run]) -> dict[str, str]:
+    """The eval.csv columns the mechanism figure draws, with their labels: phi cosine, dead units, and the unit
+    overlap of each hidden layer the runs logged."""
+    layers = sorted({c for r in runs if r.evals is not None for c in r.evals.columns if c.startswith("unit_overlap_l")},
+                    key=lambda c: int(c.removeprefix("unit_overlap_l")))
+    return {**MECHANISM_LABELS, **{c: f"unit overlap, layer {c.removeprefix('unit_overlap_l')}" for c in layers}}
+
+
 def mechanism_curves(runs: Sequence[Run], beta: float) -> Figure:
     """What RDR does to the networks: one row per multi-actor (algo, task), one column per metric (phi cosine,
     dead phi units, the unit overlap of each hidden layer), X against Ours+X over training."""
     multi = _multi_actor(runs, "unit_overlap", "the mechanism figure")
     done = [r for r in multi if r.status == Status.COMPLETED]
-    layers = sorted({c for r in done for c in r.evals.columns if c.startswith("unit_overlap_l")},
-                    key=lambda c: int(c.removeprefix("unit_overlap_l")))
-    labels = {**MECHANISM_LABELS, **{c: f"unit overlap, layer {c.removeprefix('unit_overlap_l')}" for c in layers}}
+    labels = mechanism_metrics(done)
     frames = {metric: eval_frame(done, metric) for metric in labels}
     cells = sorted({(r.algo, r.env) for r in multi})
     fig = new_figure(3.0 * len(labels), 2.6 * len(cells))

@@ -20,6 +20,8 @@ from rdr.storage.run_record import Attempt, RunRecord
 
 PAPER_STEPS = 1_000_000
 """The paper's protocol: 1M environment steps per run (Section IV.A)."""
+PAPER_WINDOW = 100_000
+"""Its final return: "the average reward achieved during the final 100,000 steps" (docs/fidelity.md)."""
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,11 @@ class Provenance:
     """hostname (platform, Python) -> attempts."""
     slurm_attempts: int
     attempts: int
+    resumed: int
+    """Runs trained in more than one attempt, each after the first resuming from a checkpoint."""
+    restarted: int
+    """Runs with a later attempt that began again at step 0 (retry=restart, or an attempt lost before its first
+    checkpoint)."""
     cpu_hours: float
     estimated_cpu_hours: float | None
     """The dry run's reference estimate for the steps the same attempts trained; None when one has no rate."""
@@ -57,13 +64,16 @@ def provenance(runs: Sequence[Run]) -> Provenance:
     commits: Counter = Counter()
     versions: Counter = Counter()
     machines: Counter = Counter()
-    slurm = attempts = 0
+    slurm = attempts = resumed = restarted = 0
     seconds = 0.0
     estimate: float | None = 0.0
     for run in runs:
         record = read_record(run.path / RESULT)
         commits[(record.git_commit, bool(record.git_dirty))] += 1
         versions[", ".join(f"{k} {v}" for k, v in sorted((record.versions or {}).items()))] += 1
+        later = recorded(record)[1:]
+        restarted += any(int(attempt.start_step or 0) == 0 for attempt in later)
+        resumed += bool(later) and all(int(attempt.start_step or 0) > 0 for attempt in later)
         for attempt in recorded(record):
             attempts += 1
             slurm += bool(attempt.slurm)
@@ -73,7 +83,7 @@ def provenance(runs: Sequence[Run]) -> Provenance:
             trained = int(attempt.steps or 0) - int(attempt.start_step or 0)
             estimate = None if rate is None or estimate is None else \
                 estimate + trained / rate.steps_per_s / 3600 * rate.threads
-    return Provenance(commits, versions, machines, slurm, attempts, seconds / 3600, estimate)
+    return Provenance(commits, versions, machines, slurm, attempts, resumed, restarted, seconds / 3600, estimate)
 
 
 def paper_share(steps: int) -> str:

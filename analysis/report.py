@@ -18,11 +18,11 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from analysis import aggregate, aggregate_figures, curves, figures, scores
-from analysis.cells import MixedCellError
+from analysis.cells import MixedCellError, label_value
 from analysis.grids import RDR_BETA, GridMismatchError, algo_label, env_label
 from analysis.layout import fit_text
 from analysis.provenance import Provenance, provenance
-from analysis.report_cells import ReportCell, build_cells
+from analysis.report_cells import ReportCell, build_cells, method_name
 from analysis.runs import Run, RunSet
 from analysis.sweep_plan import LAUNCH, JobKey, SweepPlan, plan_of, read_plans, run_overrides
 from rdr.storage.run_record import Status
@@ -148,8 +148,11 @@ def _add_figures(report: Report, reps: int, seed: int) -> None:
 
 def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
     made, _, _ = curves.build_curves(runs, "return_mean", ["beta"], panel="algo", reps=reps, seed=seed)
-    fig = curves.curves_figure(made, "return_mean", reps)
+    fig = curves.curves_figure(made, "return_mean", reps, symlog=curves.spans_decades(made))
     fig.suptitle(f"{env_label(env)}: {fig.get_suptitle()}", fontsize=10)
+    for ax in fig.axes:  # the panels are algorithms: named as the tables name them
+        if ax.get_title().startswith("algo="):
+            ax.set_title(algo_label(ax.get_title().removeprefix("algo=")), fontsize=9)
     ends = []
     for panel in dict.fromkeys(c.panel for c in made):
         ranked = sorted((c for c in made if c.panel == panel), key=lambda c: -c.mean[-1])
@@ -157,16 +160,28 @@ def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
         others = "; ".join(f"{c.label}: {c.mean[-1]:.4g}" for c in ranked[1:])
         ends.append(f"{name} ends at {ranked[0].mean[-1]:.4g}" if len(ranked) == 1 else
                     f"{name} ends highest at {ranked[0].label} ({ranked[0].mean[-1]:.4g}; {others})")
-    reading = (f"Mean return at the last evaluation: {'; '.join(ends)}. One panel per algorithm, one line per beta; "
-               "the band is the seeds' bootstrap interval of the mean.")
+    windows = sorted({int(r.budget["final_window"]) for r in runs if r.budget and "final_window" in r.budget})
+    window = (f" (the table's final return is the mean over the last {', '.join(f'{w:,}' for w in windows)} steps' "
+              "evaluations)" if windows else "")
+    reading = (f"Mean return at the last evaluation{window}: {'; '.join(ends)}. One panel per algorithm, one line "
+               "per beta; the band is the seeds' bootstrap interval of the mean"
+               + ("; the return axis is logarithmic beyond ±" + f"{curves.linear_threshold(made):g}, so the early "
+                  "returns, far lower, do not flatten the rest" if curves.spans_decades(made) else "") + ".")
     return Shown(f"curves_{env}", f"Learning curves, {env_label(env)}", fig, curves.curves_frame(made), reading)
 
 
 _METHOD_KEYS = ["algo", "beta"]  # n_actors and any other differing key are added by the grouping
 
 
+def _method(values: dict) -> str:
+    """A method of the aggregate figures, named as its cell in the tables."""
+    others = [f"{k}={label_value(v)}" for k, v in values.items() if k not in ("algo", "beta", "n_actors")]
+    n_actors = values.get("n_actors")
+    return method_name(values["algo"], float(values["beta"]), None if n_actors is None else int(n_actors), others)
+
+
 def _iqm(runs: list[Run], reps: int, seed: int) -> Shown:
-    scoreset, _ = scores.sweep_scores(runs, _METHOD_KEYS, "env", "minmax")
+    scoreset, _ = scores.sweep_scores(runs, _METHOD_KEYS, "env", "minmax", name=_method)
     intervals = aggregate.interval_estimates(scoreset, reps, seed)
     caption = aggregate_figures.interval_caption(reps, aggregate.one_run_per_task(scoreset), len(scoreset.scores))
     top = intervals[intervals["statistic"] == "IQM"].sort_values("value", ascending=False).iloc[0]
@@ -179,10 +194,10 @@ def _iqm(runs: list[Run], reps: int, seed: int) -> Shown:
 def _improvement(runs: list[Run], reps: int, seed: int) -> Shown:
     lacking = scores.ScoreError("no RDR cell has a completed beta = 0 base on a common task")
     try:
-        scoreset, _ = scores.sweep_scores(runs, _METHOD_KEYS, "env", "minmax", "beta=0")
+        scoreset, _ = scores.sweep_scores(runs, _METHOD_KEYS, "env", "minmax", "beta=0", name=_method)
     except scores.ScoreError as err:  # its text names the figure command's --baseline option
         raise lacking from err
-    results = aggregate.pair_aggregates(scoreset, reps, seed, label=lambda ours, base: f"{ours} > beta=0")
+    results = aggregate.pair_aggregates(scoreset, reps, seed)
     if not results:
         raise lacking
     if len(results) == 2:  # one pair: its "all" row would repeat it
@@ -203,16 +218,22 @@ def _mechanism(runs: list[Run]) -> Shown:
     betas = sorted({r.beta for r in runs if r.beta > 0 and r.n_actors > 1})
     beta = RDR_BETA if RDR_BETA in betas else (betas[0] if betas else RDR_BETA)
     fig = figures.mechanism_curves(runs, beta)
-    last = _last_values(runs, "phi_cosine")
+    metrics = figures.mechanism_metrics([r for r in runs if r.n_actors > 1])
+    last = {column: _last_values(runs, column) for column in metrics}
     parts = []
-    for (algo, env), values in sorted(last.items()):
-        if 0.0 in values and beta in values:
-            parts.append(f"{algo_label(algo)} on {env_label(env)} {values[0.0]:.3f} at beta = 0, {values[beta]:.3f} "
-                         "with RDR")
-    reading = (f"RDR at beta = {beta:g} against its base. Mean phi cosine between the actors at the last "
-               f"evaluation: {'; '.join(parts) or 'no cell has both'}.")
-    frame = pd.DataFrame([{"algo": a, "env": e, "beta": b, "phi_cosine_last": v}
-                          for (a, e), values in sorted(last.items()) for b, v in sorted(values.items())])
+    for algo, env in sorted(last["phi_cosine"]):
+        pairs = [f"{label.replace(', layer', ' in layer')} {values[0.0]:.3f} to {values[beta]:.3f}"
+                 for column, label in metrics.items()
+                 if 0.0 in (values := last[column].get((algo, env), {})) and beta in values]
+        if pairs:
+            parts.append(f"{algo_label(algo)} on {env_label(env)}: {', '.join(pairs)}")
+    reading = (f"RDR at beta = {beta:g} against its base, from beta = 0 to RDR, the mean over seeds at the last "
+               f"evaluation: {'; '.join(parts) or 'no cell has both'}. Phi is a ReLU layer's output, so a phi "
+               "cosine near 0 means that on almost every state the actors' active units are disjoint "
+               "(docs/behaviour.md).")
+    frame = pd.DataFrame([{"algo": a, "env": e, "beta": b, **{f"{column}_last": last[column].get((a, e), {}).get(b)
+                                                                for column in metrics}}
+                          for (a, e), values in sorted(last["phi_cosine"].items()) for b in sorted(values)])
     return Shown("mechanism", "What RDR does to the actors", fig, frame, reading)
 
 

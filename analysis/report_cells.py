@@ -3,7 +3,7 @@
 A cell is the runs that differ only in seed (analysis/cells.py), grouped by algorithm, task, beta and actor
 count first. Each cell's base is the cell that differs from it in beta alone, at beta = 0. "Beyond the CI" means
 the 95% bootstrap interval of the difference of the two cells' mean final returns (seeds resampled within each
-cell) excludes zero; the Welch mark is the same comparison as the paper's tables make it (p < 0.05).
+cell) excludes zero; the Welch mark (p < 0.05) is a test the paper does not make (it marks in bold the higher mean).
 """
 
 from __future__ import annotations
@@ -88,16 +88,17 @@ class ReportCell:
         return sorted(r.seed for r in self.runs if r.status == Status.COMPLETED)
 
     @property
-    def method(self) -> str:
-        name = algo_label(self.algo)
-        return f"{name} + RDR" if self.beta > 0 else name
-
-    @property
     def name(self) -> str:
-        parts = [self.method, f"beta={label_value(self.beta)}"]
-        if self.n_actors != PAPER_N_ACTORS.get(self.algo, self.n_actors):
-            parts.append(f"{self.n_actors} actors")
-        return ", ".join(parts + ([self.extra] if self.extra else []))
+        return method_name(self.algo, self.beta, self.n_actors, [self.extra] if self.extra else [])
+
+
+def method_name(algo: str, beta: float, n_actors: int | None = None, details: Sequence[str] = ()) -> str:
+    """How the page calls a cell: "DARC + RDR, beta=0.001", with the actor count where it is not the paper's and
+    any other key that tells cells apart."""
+    parts = [f"{algo_label(algo)} + RDR" if beta > 0 else algo_label(algo), f"beta={label_value(beta)}"]
+    if n_actors is not None and n_actors != PAPER_N_ACTORS.get(algo, n_actors):
+        parts.append(f"{n_actors} actors")
+    return ", ".join([*parts, *details])
 
 
 def build_cells(runs: Sequence[Run], planned: Mapping[Path, tuple[int, ...]] | None = None,

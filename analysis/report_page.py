@@ -11,11 +11,13 @@ from collections import Counter
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
-from analysis.grids import env_label
+from analysis.cells import label_value
+from analysis.grids import algo_label, env_label
 from analysis.paper import published_frame
-from analysis.provenance import PAPER_STEPS, budget_line, paper_share
+from analysis.provenance import PAPER_STEPS, PAPER_WINDOW, budget_line, paper_share
 from analysis.report import Report, skipped_path
 from analysis.report_cells import MIN_SEEDS, ROMAN, ReportCell, significant
 from analysis.rescoring import POLICIES, UNSCORED
@@ -61,23 +63,51 @@ def _summary(report: Report) -> str:
     for env in dict.fromkeys(c.env for c in report.cells):
         compared = [c for c in report.cells if c.env == env and c.comparison is not None]
         beyond = [c for c in compared if c.comparison.beyond_ci]
-        ways = Counter(c.comparison.direction for c in beyond)
         if compared:
             verb = "differs" if len(compared) == 1 else "differ"
-            split = f" ({', '.join(f'{n} {w}' for w, n in sorted(ways.items()))})" if beyond else ""
             text = (f"- {env_label(env)}: {len(beyond)} of {plural(len(compared), 'RDR cell')} with a base {verb} "
-                    f"from it beyond the 95% CI{split}")
+                    f"from it beyond the 95% CI{_ways(beyond)}; by the means alone, "
+                    f"{_ways(compared, bare=True)}")
         else:
             text = f"- {env_label(env)}: no RDR cell and its base have {MIN_SEEDS} completed seeds each yet"
         tables = sorted(set(frame[frame.env == env].table))
         text += (f"; the paper reports this task in Table {', '.join(ROMAN[t] for t in tables)}" if tables else
                  "; the paper's tables do not report this task")
         lines.append(text + ".")
+        lines += _best_betas([c for c in report.cells if c.env == env], frame)
     steps = sorted({r.total_steps for r in report.runset.runs})
     if steps and steps != [PAPER_STEPS]:
         lines.append(f"- Budget: {', '.join(f'{s:,}' for s in steps)} environment steps per run, "
                      f"{paper_share(max(steps))} of the paper's {PAPER_STEPS:,}: compare directions, not levels.")
     return "\n".join(lines)
+
+
+def _ways(cells: list[ReportCell], bare: bool = False) -> str:
+    """How many of the compared cells lie above and below their base: " (1 higher, 2 lower)"."""
+    ways = Counter(c.comparison.direction for c in cells)
+    text = ", ".join(f"{n} {w}" for w, n in sorted(ways.items()))
+    return text if bare else f" ({text})" if cells else ""
+
+
+def _best_betas(cells: list[ReportCell], frame: pd.DataFrame) -> list[str]:
+    """Per algorithm run at more than one RDR beta, the beta with the highest mean, beside the beta the paper
+    chose from its Table III (and the tasks that table covers)."""
+    lines = []
+    for algo in dict.fromkeys(c.algo for c in cells):
+        rdr = [c for c in cells if c.algo == algo and c.beta > 0 and c.ci is not None]
+        if len(rdr) < 2:
+            continue
+        best = max(rdr, key=lambda c: summarize(c.finals).mean)
+        published = frame[(frame.algo == algo) & (frame.table == 3) & (frame.beta > 0)]
+        line = (f"  - {algo_label(algo)}: of beta {', '.join(label_value(c.beta) for c in rdr)}, beta = "
+                f"{label_value(best.beta)} has the highest mean")
+        if not published.empty:
+            envs = " and ".join(env_label(e) for e in dict.fromkeys(published.env))
+            chosen = published.loc[published.groupby("env")["mean"].idxmax(), "beta"]
+            line += (f"; the paper's Table III ({envs}) has beta = "
+                     f"{' and '.join(label_value(b) for b in dict.fromkeys(chosen))} highest")
+        lines.append(line + ".")
+    return lines
 
 
 def seed_ranges(seeds: Iterable[int]) -> str:
@@ -101,7 +131,11 @@ def _what_was_run(report: Report) -> str:
     statuses = Counter(r.status for r in runs)
     found = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items(), key=lambda item: item[0] != Status.COMPLETED))
     missing = sum(len(seeds) for _, _, seeds in report.not_started)
-    lines.append(f"- **Runs**: {plural(len(runs), 'run directory', 'run directories')} read ({found})"
+    attempts = ", ".join(part for part in (
+        f"{plural(prov.resumed, 'run')} resumed from a checkpoint" if prov.resumed else "",
+        f"{plural(prov.restarted, 'run')} started again from step 0" if prov.restarted else "") if part)
+    attempts = attempts or "each in one attempt"
+    lines.append(f"- **Runs**: {plural(len(runs), 'run directory', 'run directories')} read ({found}), {attempts}"
                  + (f"; {plural(missing, 'planned job')} not started" if missing else "")
                  + (f"; {len(report.runset.skipped)} unreadable or damaged" if report.runset.skipped else ""))
     budgets = {tuple(sorted(r.budget.items())): r.budget for r in runs if r.budget}
@@ -136,9 +170,9 @@ def _seeds(cell: ReportCell) -> str:
     return f"{len(done)}/{planned}" + (f" ({seed_ranges(done)})" if done else "")
 
 
-def _versus(cell: ReportCell) -> str:
+def _versus(cell: ReportCell, bases: set[tuple]) -> str:
     if cell.beta == 0:
-        return "base"
+        return "base" if cell.key in bases else "-"
     if cell.base is None:
         return "no base"
     if cell.comparison is None:
@@ -160,7 +194,12 @@ def _budget_note(cells: list[ReportCell]) -> str:
     if steps == [PAPER_STEPS] or not any(c.paper for c in cells):
         return "the published mean ± std"
     ours = ", ".join(f"{s:,}" for s in steps)
-    return f"the published mean ± std after {PAPER_STEPS:,} steps, {PAPER_STEPS / max(steps):g}x this budget ({ours})"
+    windows = sorted({int(r.budget["final_window"]) for c in cells for r in c.runs
+                      if r.budget and "final_window" in r.budget})
+    window = (f"; our final return averages the evaluations of the last {', '.join(f'{w:,}' for w in windows)} "
+              f"steps, the paper's those of the last {PAPER_WINDOW:,}" if windows else "")
+    return (f"the published mean ± std after {PAPER_STEPS:,} steps, {PAPER_STEPS / max(steps):g}x this budget "
+            f"({ours}){window}")
 
 
 def _task_sections(report: Report) -> list[str]:
@@ -168,44 +207,57 @@ def _task_sections(report: Report) -> list[str]:
     sections = []
     for env in dict.fromkeys(c.env for c in report.cells):
         cells = [c for c in report.cells if c.env == env]
+        bases = {c.base.key for c in cells if c.base is not None}
         lines = [f"## {env_label(env)}", "", "| cell | final return | 95% CI | seeds | vs beta = 0 | paper |",
                  "|---|---|---|---|---|---|"]
         for cell in cells:
             s = summarize(cell.finals)
             ci = f"[{_num(cell.ci.low)}, {_num(cell.ci.high)}]" if cell.ci else "-"
             value = f"{_num(s.mean)} ± {_num(s.std)}" if s.n > 1 else _num(s.mean)
-            lines.append(f"| {cell.name} | {value} | {ci} | {_seeds(cell)} | {_versus(cell)} | {_paper(cell)} |")
+            lines.append(f"| {cell.name} | {value} | {ci} | {_seeds(cell)} | {_versus(cell, bases)} | "
+                         f"{_paper(cell)} |")
         lines += ["", "Final return: mean ± std (ddof 1) over the completed seeds. 95% CI (given "
                   f"{MIN_SEEDS} or more seeds): percentile bootstrap of "
                   f"the mean ({report.reps} resamples of the seeds, random state {report.seed}). Vs beta = 0: the "
                   "difference of means from the same algorithm's beta = 0 cell with its bootstrap interval, ↑ or ↓ "
-                  f"where Welch's t-test gives p < {ALPHA:g} (the paper's marking). Paper: {_budget_note(cells)}.", "",
+                  f"where Welch's t-test gives p < {ALPHA:g} (a test the paper does not make: its tables mark in "
+                  f"bold the higher mean). Paper: {_budget_note(cells)}.", "",
                   "**Reading.**", "", *_readings(cells)]
         sections.append("\n".join(lines))
     return sections
 
 
 def _readings(cells: list[ReportCell]) -> list[str]:
-    lines = []
+    lines, frame = [], published_frame()
     for cell in cells:
         if cell.comparison is None or cell.base is None:
             continue
-        diff = cell.comparison.difference
-        verdict = (f"{cell.comparison.direction} than its base beyond the CI" if cell.comparison.beyond_ci else
-                   "within the CI of its base")
+        diff, ours = cell.comparison.difference, cell.comparison.direction
+        verdict = f"{ours} than its base" + (" beyond the CI" if cell.comparison.beyond_ci else ", within the CI")
         line = (f"- {cell.name}: {verdict} ({_num(summarize(cell.finals).mean)} against "
                 f"{_num(summarize(cell.base.finals).mean)}, difference {diff.value:+.3f} [{diff.low:+.3f}, "
                 f"{diff.high:+.3f}]).")
         paper, base_paper = cell.paper, cell.base.paper
         if paper and base_paper:
-            direction = "higher" if paper.mean > base_paper.mean else "lower"
+            theirs = "higher" if paper.mean > base_paper.mean else "lower"
+            agree = "the same direction as ours" if theirs == ours else "the opposite direction to ours"
             line += (f" The paper (Table {paper.table}): {_num(paper.mean)} against {_num(base_paper.mean)}, "
-                     f"{direction}" + (", the same direction." if direction == cell.comparison.direction and
-                                       cell.comparison.beyond_ci else "."))
+                     f"{theirs}: {agree}.")
         else:
-            line += " The paper has no such pair of cells."
+            line += f" {_not_published(cell, frame)}"
         lines.append(line)
     return lines or [f"- No RDR cell and its base have {MIN_SEEDS} or more completed seeds each."]
+
+
+def _not_published(cell: ReportCell, frame: pd.DataFrame) -> str:
+    """Where the paper has the cell's method at its beta, when it has not the pair on this task."""
+    rows = frame[(frame.algo == cell.algo) & np.isclose(frame.beta, cell.beta) & (frame.env != cell.env)]
+    if rows.empty:
+        return "The paper does not report this beta for this method."
+    tables = sorted(set(rows.table))
+    envs = " and ".join(env_label(e) for e in dict.fromkeys(rows.env))
+    return (f"The paper reports it on {envs} only (Table {', '.join(ROMAN[t] for t in tables)}), not on "
+            f"{env_label(cell.env)}.")
 
 
 def _figures(report: Report) -> str:
@@ -235,8 +287,10 @@ def _per_actor(report: Report) -> str:
 
 
 def _commands(report: Report) -> str:
-    lines = ["## Rerun commands", "", "From the repository root. A completed run is skipped by its own command; add "
-             "`run_root=DIR` to train it again elsewhere and compare (seed=N for one seed).", "",
+    lines = ["## Rerun commands", "", "From the repository root. A command trains its cell's seeds in the run "
+             "directories it names (under `runs/`, or `run_root=DIR`), skipping those already completed there: in "
+             "a fresh clone it trains them all again, to compare with the records read here; `seed=N` runs one "
+             "seed.", "",
              "| cell | command |", "|---|---|"]
     lines += [f"| {env_label(c.env)}: {c.name} | `{report.commands[c.key]}` |" for c in report.cells]
     return "\n".join(lines)

@@ -11,8 +11,9 @@ Two normalisations, per task:
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -106,12 +107,19 @@ def table_scores(spec: TableSpec, runset: RunSet, mode: str = "minmax") -> Score
     return ScoreSet(scores, tuple(e for e in spec.envs if any(e in s for s in scores.values())), text, pairs)
 
 
+def key_values_name(values: Mapping[str, Any]) -> str:
+    """A method named by its keys: "algo=darc, beta=0.001"."""
+    return ", ".join(f"{k}={label_value(v)}" for k, v in values.items()) or "all runs"
+
+
 def sweep_scores(
-    runs: Sequence[Run], by: Sequence[str], task: str = "env", mode: str = "minmax", baseline: str | None = None
+    runs: Sequence[Run], by: Sequence[str], task: str = "env", mode: str = "minmax", baseline: str | None = None,
+    name: Callable[[Mapping[str, Any]], str] = key_values_name,
 ) -> tuple[ScoreSet, str | None]:
-    """Methods = the cells of ``by`` (plus any key the runs differ in), tasks = the values of ``task``.
-    ``baseline`` "KEY=VALUE" pairs each method with the one that differs from it only in KEY, set to VALUE.
-    Returns the score set and the grouping's note (keys added to ``by``), if any."""
+    """Methods = the cells of ``by`` (plus any key the runs differ in), tasks = the values of ``task``; each method
+    is called what ``name`` makes of its keys' values. ``baseline`` "KEY=VALUE" pairs each method with the one that
+    differs from it only in KEY, set to VALUE. Returns the score set and the grouping's note (keys added to
+    ``by``), if any."""
     done = [r for r in runs if r.status == Status.COMPLETED]
     if not done:
         raise ScoreError(f"none of the {len(runs)} runs is completed")
@@ -123,7 +131,7 @@ def sweep_scores(
     method_values: dict[str, tuple] = {}
     for values, cell_runs in grouping.groups.items():
         rest = tuple(v for i, v in enumerate(values) if i != task_at)
-        label = ", ".join(f"{k}={label_value(v)}" for k, v in zip(method_keys, rest, strict=True)) or "all runs"
+        label = name(dict(zip(method_keys, rest, strict=True)))
         finals.setdefault(label, {})[str(values[task_at])] = np.array([r.final_return for r in cell_runs])
         method_values[label] = rest
     scores, text = normalise(finals, mode)

@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 from synthetic_runs import write_run
 
+from analysis import curves
 from analysis.columns import column_label
 from analysis.curves import build_curves, curves_figure, seed_band
 from analysis.runs import load_runs
@@ -78,3 +79,16 @@ def test_a_cell_of_one_run_has_no_band_and_the_text_says_so(tmp_path):
     assert " ".join(fig._suptitle.get_text().split()).endswith("; none for the cells of one run (n=1)")
     assert " ".join(fig.get_axes()[0].get_ylabel().split()) == "mean pairwise cosine of actor representations"
     assert column_label("return_2") == "evaluation return of episode 3" and column_label("new_col") == "new_col"
+
+
+def test_a_return_axis_goes_logarithmic_only_when_the_lines_span_two_decades_past_the_closest_end():
+    def line(*means):
+        return curves.Curve("p", "x", 1, np.arange(len(means)), np.array(means), np.array(means), np.array(means))
+
+    assert curves.spans_decades([line(-40000.0, -300.0), line(-500.0, -98.0)])  # 40000 > 100 x 98
+    assert not curves.spans_decades([line(-9000.0, -300.0), line(-500.0, -98.0)])  # 9000 < 9800
+    assert curves.linear_threshold([line(-40000.0, -300.0), line(-500.0, -98.0)]) == 10.0
+    assert curves.linear_threshold([line(-1250.0, -0.28)]) == 0.1
+    fig = curves.curves_figure([line(-40000.0, -98.0)], "return_mean", symlog=True)
+    assert fig.axes[0].get_yscale() == "symlog"
+    assert curves.curves_figure([line(-40000.0, -98.0)], "return_mean").axes[0].get_yscale() == "linear"

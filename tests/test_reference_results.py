@@ -1,6 +1,6 @@
 """The committed reference reproduction (results/reference/): its page is what its records give, byte for byte,
 every record is complete and passes its digests, and (slow) a committed run trained again at HEAD gives the same
-returns bit for bit."""
+evaluations bit for bit."""
 
 import json
 import shutil
@@ -19,7 +19,9 @@ from rdr.storage.run_record import as_record
 
 RESULTS = ROOT / "results" / "reference"
 RECORDS = RESULTS / "records"
-RERUN_CELL = RECORDS / "reference" / "demo" / "td3" / "nav2d_v2" / "beta0.0-n1" / "seed2"
+RERUN_CELLS = {  # the cheapest cell, and one with RDR's term and the multi-actor diagnostics in its eval.csv
+    ("td3", "0", 2): RECORDS / "reference" / "demo" / "td3" / "nav2d_v2" / "beta0.0-n1" / "seed2",
+    ("darc", "0.001", 0): RECORDS / "reference" / "demo" / "darc" / "nav2d_v2" / "beta0.001-n2" / "seed0"}
 
 
 def test_page_is_what_the_records_give(tmp_path, monkeypatch):
@@ -28,9 +30,12 @@ def test_page_is_what_the_records_give(tmp_path, monkeypatch):
     (copy / "README.md").unlink()
     monkeypatch.chdir(tmp_path)  # the page names its roots as given, relative to the repository root
     assert main(["report", "results/reference/records", "--out", "results/reference"]) == 0
-    assert (copy / "README.md").read_bytes() == (RESULTS / "README.md").read_bytes(), (
-        "results/reference/README.md is not what its records give: regenerate it with "
-        "python -m analysis report results/reference/records --out results/reference")
+    numbers = sorted(p.name for p in RESULTS.glob("*.csv"))
+    assert numbers == sorted(p.name for p in copy.glob("*.csv")) and "cells.csv" in numbers
+    for name in ["README.md", *numbers]:  # the figures' PNGs are left out: their pixels follow the font library
+        assert (copy / name).read_bytes() == (RESULTS / name).read_bytes(), (
+            f"results/reference/{name} is not what its records give: regenerate the page with "
+            "python -m analysis report results/reference/records --out results/reference")
 
 
 def test_records_are_complete_and_pass_their_digests():
@@ -46,19 +51,25 @@ def test_records_are_complete_and_pass_their_digests():
         assert completed_run_problems(run, as_record(record), only=published) == [], run
 
 
-def _returns(run_dir):
-    evals = pd.read_csv(run_dir / "eval.csv", dtype=str)  # as text: the CSV keeps every float's digits
-    return evals[["step", *(c for c in evals.columns if c.startswith("return_"))]]
+TIMING = ["wall_time_s", "env_steps_per_s"]  # the only columns of eval.csv that the machine, not the seed, sets
+
+
+def _evaluations(run_dir):
+    """eval.csv as text (it keeps every float's digits): returns, each actor's, the diversity diagnostics."""
+    return pd.read_csv(run_dir / "eval.csv", dtype=str).drop(columns=TIMING)
 
 
 @pytest.mark.slow
-def test_a_committed_run_trained_again_gives_its_returns_bit_for_bit(tmp_path):
-    committed = json.loads((RERUN_CELL / "result.json").read_text())
-    subprocess.run([sys.executable, "launch.py", "experiment=reference", "algo=td3", "beta=0", "seed=2", "threads=1",
-                    "progress=false", f"run_root={tmp_path}"], cwd=ROOT, check=True, timeout=1800)
+@pytest.mark.parametrize(("algo", "beta", "seed"), list(RERUN_CELLS))
+def test_a_committed_run_trained_again_gives_its_returns_bit_for_bit(tmp_path, algo, beta, seed):
+    committed_dir = RERUN_CELLS[algo, beta, seed]
+    committed = json.loads((committed_dir / "result.json").read_text())
+    subprocess.run([sys.executable, "launch.py", "experiment=reference", f"algo={algo}", f"beta={beta}",
+                    f"seed={seed}", "threads=1", "progress=false", f"run_root={tmp_path}"], cwd=ROOT, check=True,
+                   timeout=1800)
     (again,) = run_dirs_under([tmp_path])
-    assert again.relative_to(tmp_path) == RERUN_CELL.relative_to(RECORDS)
-    pd.testing.assert_frame_equal(_returns(again), _returns(RERUN_CELL))
+    assert again.relative_to(tmp_path) == committed_dir.relative_to(RECORDS)
+    pd.testing.assert_frame_equal(_evaluations(again), _evaluations(committed_dir))
     assert json.loads((again / "result.json").read_text())["final_return"] == committed["final_return"]
 
 

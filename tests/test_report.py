@@ -71,10 +71,12 @@ def test_partly_finished_sweep_page(partial, tmp_path):
     assert f"(p = {welch_pvalue(DARC_RDR, DARC_BASE):.2g})" in row
     assert "| -10.120 ± 0.752 (Table II) |" in row  # published_results: Ours+DARC on 2DNav-v2
     assert "| DARC, beta=0 |" in page and "| 3/4 (0-2) | base |" in page
-    assert "| TD3, beta=0 | -30.000 | - | 1/2 (0) | base |" in page
+    assert "| TD3, beta=0 | -30.000 | - | 1/2 (0) | - |" in page  # no RDR cell of TD3 compares with it
     # the reading says the direction, and the paper's
     assert ("- DARC + RDR, beta=0.001: higher than its base beyond the CI" in page
-            and "The paper (Table II): -10.120 against -16.487, higher, the same direction." in page)
+            and "The paper (Table II): -10.120 against -16.487, higher: the same direction as ours." in page)
+    assert "2DNav-v2: 1 of 1 RDR cell with a base differs from it beyond the 95% CI (1 higher); by the means " \
+           "alone, 1 higher; the paper reports this task in Table II." in page
     # nothing silently dropped: the failed run with its error and remedy, the job never started, the damaged run
     assert "darc/nav2d_v2/beta0-n2/seed3`: failed (RuntimeError: out of memory) at step 500: read the error" in page
     assert ("- not started: algo=darc beta=0.001 seed 3: `python launch.py -m experiment=test algo=darc beta=0.001` "
@@ -186,3 +188,65 @@ def test_per_actor_scores_shown_where_a_rescoring_leaves_the_rules_interval(tmp_
     assert f"| DARC, beta=0 | {mean:.3f} ± " in page
     assert "| `best_critic`: the best actor by its critic" in page and f"| {mean + 5:.3f} |" in page
     assert f"| `actor_mean`: each actor alone, the mean over the actors | {mean + 2.5:.3f} |" in page
+
+
+def _attempts(run_dir, *start_steps):
+    """Give the run's record one attempt per start step, each a go ending where the next begins."""
+    record = json.loads((run_dir / "result.json").read_text())
+    ends = [*start_steps[1:], record["steps"]]
+    record["attempts"] = [
+        {"started_at": None, "hostname": "node", "slurm": None, "torch_threads": 1, "finished_at": None,
+         "status": "completed" if i == len(start_steps) - 1 else "interrupted", "start_step": start,
+         "steps": end, "wall_time_s": 1.0, "env_steps_per_s": 100.0, "error": None}
+        for i, (start, end) in enumerate(zip(start_steps, ends, strict=True))]
+    (run_dir / "result.json").write_text(json.dumps(record))
+
+
+def test_a_page_says_which_runs_were_resumed_and_which_started_again(tmp_path):
+    root = tmp_path / "runs" / "attempts"
+    for seed, (base, rdr) in enumerate(zip(DARC_BASE, DARC_RDR, strict=True)):
+        _run(root, "darc", 0.0, seed, base)
+        _run(root, "darc", 0.001, seed, rdr)
+    assert "(6 completed), each in one attempt" in _page(root, tmp_path / "page")
+    _attempts(root / "darc" / "nav2d_v2" / "beta0-n2" / "seed0", 0, 400)  # resumed from a checkpoint at 400
+    _attempts(root / "darc" / "nav2d_v2" / "beta0-n2" / "seed1", 0, 600, 800)
+    _attempts(root / "darc" / "nav2d_v2" / "beta0.001-n2" / "seed2", 0, 0)  # retry=restart
+    page = _page(root, tmp_path / "page")
+    assert "(6 completed), 2 runs resumed from a checkpoint, 1 run started again from step 0" in page
+    assert "CPU-hours spent in 10 attempts" in page
+
+
+def test_readings_place_a_beta_the_paper_reports_elsewhere_and_rank_the_betas(tmp_path):
+    """DARC at beta 0.01 is in the paper's Table III (2DNav-v1, AntNav), not on 2DNav-v2; of the RDR betas run,
+    the page names the one with the highest mean beside the one Table III has highest. A beta = 0 cell no RDR
+    cell is compared with is not called a base."""
+    root = tmp_path / "runs" / "betas"
+    for seed, base in enumerate(DARC_BASE):
+        _run(root, "darc", 0.0, seed, base)
+        _run(root, "darc", 0.001, seed, base + 1.0)
+        _run(root, "darc", 0.01, seed, base + 2.0)
+        _run(root, "sac", 0.0, seed, base)
+    page = _page(root, tmp_path / "page")
+    assert ("- DARC + RDR, beta=0.01: higher than its base beyond the CI (-14.000 against -16.000, difference "
+            "+2.000 [") in page
+    assert "The paper reports it on 2DNav-v1 and AntNav only (Table III), not on 2DNav-v2." in page
+    assert ("  - DARC: of beta 0.001, 0.01, beta = 0.01 has the highest mean; the paper's Table III (2DNav-v1 and "
+            "AntNav) has beta = 0.001 highest.") in page
+    rows = {line.split(" | ")[0]: line for line in page.splitlines() if line.startswith("| ")}
+    assert rows["| DARC, beta=0"].endswith("| 3/3 found (0-2) | base | -16.487 ± 1.364 (Table II) |")
+    assert rows["| SAC, beta=0"].endswith("| 3/3 found (0-2) | - | -12.566 ± 1.255 (Table II) |")
+
+
+def test_mechanism_numbers_hold_every_metric_the_figure_draws(tmp_path):
+    root = tmp_path / "runs" / "mechanism"
+    for seed in range(3):
+        for beta, (cosine, dead, overlap) in {0.0: (0.3, 0.1, 0.5), 0.001: (0.0, 0.2, 0.05)}.items():
+            _run(root, "cal", beta, seed, -10.0, phi_cosine=cosine,
+                 columns={"dead_frac": dead, "unit_overlap": overlap, "unit_overlap_l1": overlap})
+    page = _page(root, tmp_path / "page")
+    frame = __import__("pandas").read_csv(tmp_path / "page" / "mechanism.csv")
+    assert list(frame.columns) == ["algo", "env", "beta", "phi_cosine_last", "dead_frac_last", "unit_overlap_l1_last"]
+    values = frame[["beta", "phi_cosine_last", "dead_frac_last", "unit_overlap_l1_last"]].to_numpy()
+    np.testing.assert_allclose(values, [[0.0, 0.3, 0.1, 0.5], [0.001, 0.0, 0.2, 0.05]])
+    assert ("CAL on 2DNav-v2: phi cosine 0.300 to 0.000, dead units (phi) 0.100 to 0.200, unit overlap in layer 1 "
+            "0.500 to 0.050.") in page
