@@ -122,7 +122,7 @@ def test_every_key_of_every_algorithm_refuses_a_bad_value(name, key, tmp_path):
     if isinstance(getattr(node, leaf), bool):  # the schema's type checks it, when Hydra composes the config
         with pytest.raises(ConfigCompositionException) as err:
             compose_config(*SMOKE, f"algo={name}", f"algo.{key}={value}")
-        assert says in str(err.value) and "is not a valid bool" in str(err.value)  # the key's one message
+        assert says in str(err.value) and "must be true or false" in str(err.value)  # the key's one message
         return
     assert says in refused(with_value(algo, key, value), run_root=str(tmp_path))
     assert not list(tmp_path.iterdir())

@@ -29,7 +29,10 @@ CASES = [  # (entry point, arguments, what the message must say)
     ("launch", ["+bta=0.1", "++algo.nuu=0.2"], "algo.nuu=0.2: no such key; did you mean algo.nu or algo.tau or "
      "algo.name?\nbta=0.1: no such key; did you mean beta or algo.tau?\n  (keys are checked against the schema with or "
      "without + or ++; only env.kwargs takes new entries, each checked where it is read: a task checks its options)"),
-    ("launch", ["-m", "seed=abc,1", DRY], "seed=abc: Value 'abc' of type 'str' could not be converted to Integer"),
+    ("launch", ["-m", "seed=abc,1", DRY], "seed=abc: must be an integer"),
+    ("launch", ["progress=maybe"], "progress=maybe: must be true or false"),
+    ("launch", ["n_actors=two"], "n_actors=two: must be an integer or null"),
+    ("launch", ["algo.hidden=64"], "algo.hidden=64: must be a list in brackets, e.g. algo.hidden=[256,256]"),
     ("launch", ["algo=darc_schema"], "algo=darc_schema: no such algo option; did you mean darc?"),
     ("launch", ["algo=darcc"], "algo=darcc: no such algo option; did you mean darc?\n  algo options: cal, "
      "cal_reference, ccep, cepg, cmaes, darc, gd3, sac, serda, td3, tddr, teen (--help describes each)"),

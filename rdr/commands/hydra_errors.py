@@ -28,8 +28,9 @@ from hydra._internal import utils as hydra_utils
 from hydra._internal.config_loader_impl import ConfigLoaderImpl
 from hydra.core.override_parser.types import Override
 from hydra.errors import ConfigCompositionException, MissingConfigException
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
+from omegaconf.nodes import BooleanNode, FloatNode, IntegerNode, StringNode
 
 from rdr.config.confhelp import GROUPS
 from rdr.messages.wording import did_you_mean
@@ -65,7 +66,7 @@ def install() -> None:
             if override is None or override.is_hydra_override():
                 raise
             if isinstance(cause, ValidationError):  # seed=abc: the schema's type refuses the value
-                raise BadValueError(f"{override.input_line}: {str(cause.msg).splitlines()[0]}") from None
+                raise BadValueError(f"{override.input_line}: {expected_type(cfg, key, cause)}") from None
             if not isinstance(cause, (ConfigAttributeError, ConfigKeyError)):
                 raise
             task = cfg.copy()
@@ -88,6 +89,24 @@ def install() -> None:
                                  options=options)
 
     defaults_list.config_not_found_error = option_not_found
+
+
+_EXPECTED = ((BooleanNode, "true or false"), (IntegerNode, "an integer"), (FloatNode, "a number"),
+             (StringNode, "a string"))
+
+
+def expected_type(cfg: DictConfig, key: str, cause: ValidationError) -> str:
+    """What the schema's type of `key` takes, in words ("must be an integer"); OmegaConf's own text for a type
+    without words here."""
+    parent, _, leaf = key.rpartition(".")
+    holder = OmegaConf.select(cfg, parent) if parent else cfg
+    node = holder._get_node(leaf) if isinstance(holder, DictConfig) else None
+    words = next((text for kind, text in _EXPECTED if isinstance(node, kind)), None)
+    if isinstance(node, ListConfig):  # its value before this override as the example
+        words = f"a list in brackets, e.g. {key}=[{','.join(map(str, node))}]"
+    if words is None:
+        return str(cause.msg).splitlines()[0]
+    return f"must be {words}" + (" or null" if node._is_optional() else "")
 
 
 def unknown_option(group: str, name: str, options: list[str]) -> str:
