@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from analysis.report_cells import MIN_SEEDS, ROMAN, ReportCell, significant
 from analysis.rescoring import POLICIES, UNSCORED
 from analysis.stats import summarize
 from analysis.tables import ALPHA
-from rdr.messages.wording import plural
+from rdr.messages.wording import number_ranges, plural
 from rdr.storage.run_record import Status
 
 REMEDIES = {  # what to do about a run of each status but completed
@@ -110,18 +109,6 @@ def _best_betas(cells: list[ReportCell], frame: pd.DataFrame) -> list[str]:
     return lines
 
 
-def seed_ranges(seeds: Iterable[int]) -> str:
-    """0,1,2,4 -> "0-2, 4"."""
-    values = sorted(set(seeds))
-    parts, start = [], None
-    for i, seed in enumerate(values):
-        start = seed if start is None else start
-        if i + 1 == len(values) or values[i + 1] != seed + 1:
-            parts.append(str(seed) if start == seed else f"{start}-{seed}")
-            start = None
-    return ", ".join(parts) or "none"
-
-
 def _what_was_run(report: Report) -> str:
     runs, prov = report.runset.runs, report.provenance
     lines = ["## What was run", ""]
@@ -141,7 +128,7 @@ def _what_was_run(report: Report) -> str:
     budgets = {tuple(sorted(r.budget.items())): r.budget for r in runs if r.budget}
     for budget in budgets.values():
         lines.append(f"- **Budget** {budget_line(budget)}")
-    lines.append(f"- **Seeds**: {seed_ranges(r.seed for r in runs)}")
+    lines.append(f"- **Seeds**: {number_ranges(r.seed for r in runs) or 'none'}")
     for (commit, dirty), n in sorted(prov.commits.items(), key=lambda item: str(item[0])):
         tree = "with uncommitted changes" if dirty else "clean working tree"
         lines.append(f"- **Code**: commit `{commit or 'unknown'}` ({tree}): {plural(n, 'run')}")
@@ -167,7 +154,7 @@ def _num(value: float) -> str:
 def _seeds(cell: ReportCell) -> str:
     done = cell.completed_seeds
     planned = f"{len(cell.planned)}" if cell.planned is not None else f"{len(cell.runs)} found"
-    return f"{len(done)}/{planned}" + (f" ({seed_ranges(done)})" if done else "")
+    return f"{len(done)}/{planned}" + (f" ({number_ranges(done)})" if done else "")
 
 
 def _versus(cell: ReportCell, bases: set[tuple]) -> str:
@@ -305,7 +292,7 @@ def _left_out(report: Report) -> str:
                      + f" at step {run.steps:,}: {REMEDIES.get(run.status, 'see its result.json')}")
     for plan, key, seeds in report.not_started:
         cell = " ".join(f"{k}={v}" for k, v in key)
-        lines.append(f"- not started: {cell} seed {seed_ranges(int(s) for s in seeds)}: `{plan.rerun_command(key)}` "
+        lines.append(f"- not started: {cell} seed {number_ranges(int(s) for s in seeds)}: `{plan.rerun_command(key)}` "
                      "runs it")
     for line in report.runset.skipped:
         path, _, why = line.partition(": ")
@@ -331,7 +318,7 @@ def cells_frame(report: Report) -> pd.DataFrame:
                      "other_keys": cell.extra, "mean": s.mean, "std": s.std, "ci_low": cell.ci.low if cell.ci else None,
                      "ci_high": cell.ci.high if cell.ci else None, "completed": s.n,
                      "planned": len(cell.planned) if cell.planned is not None else None,
-                     "seeds": seed_ranges(cell.completed_seeds),
+                     "seeds": number_ranges(cell.completed_seeds) or "none",
                      "diff_vs_base": diff.value if diff else None, "diff_low": diff.low if diff else None,
                      "diff_high": diff.high if diff else None,
                      "welch_p": cell.comparison.p_value if cell.comparison else None,
