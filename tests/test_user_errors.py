@@ -26,7 +26,7 @@ TUNE = ["--study", "s", "--trials", "1", "--beta", "1e-4:1e-1", "budget=smoke"]
 
 CASES = [  # (entry point, arguments, what the message must say)
     ("launch", ["bta=0.1"], "bta=0.1: no such key; did you mean beta"),
-    ("launch", ["+bta=0.1", "++algo.nuu=0.2"], "algo.nuu=0.2: no such key; did you mean algo.nu or algo.tau or "
+    ("launch", ["+bta=0.1", "++algo.nuu=0.2"], "algo.nuu=0.2: no such key; did you mean algo.nu, algo.tau or "
      "algo.name?\nbta=0.1: no such key; did you mean beta or algo.tau?\n  (keys are checked against the schema with or "
      "without + or ++; only env.kwargs takes new entries, each checked where it is read: a task checks its options)"),
     ("launch", ["-m", "seed=abc,1", DRY], "seed=abc: must be an integer"),
@@ -44,7 +44,7 @@ CASES = [  # (entry point, arguments, what the message must say)
     ("launch", ["logger=[csv,tensorbord]"], "logger=tensorbord: no such logger option; did you mean "
      "tensorboard?\n  logger options: csv, mlflow, tensorboard, wandb"),
     ("launch", ["-m", "experiment=tabel1", DRY], "experiment=tabel1: no such experiment option; did you mean "
-     "table1"),
+     "table1, table2 or table3?"),
     ("launch", [f"seed={UNSET}", EXPLICIT], "the environment variable RDR_TEST_UNSET_VARIABLE is not set; set it, "
                                             "or give a default: ${oc.env:RDR_TEST_UNSET_VARIABLE,DEFAULT}"),
     ("launch", ["beta=${nosuch:1}"], "beta='${nosuch:1}': no resolver is named nosuch"),

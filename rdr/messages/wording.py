@@ -24,17 +24,25 @@ def closest(name: str, known: Iterable[str], n: int = 3, cutoff: float = 0.6) ->
     """The known names most like `name` (difflib, ignoring case), best first: by the whole dotted name, then by its
     last part, so that `nuu` finds `algo.nu` and `algo.nuu` finds it too."""
     by_name = {k.lower(): k for k in sorted(set(known))}  # case aside: DARC finds darc
-    found = [by_name[m] for m in difflib.get_close_matches(name.lower(), list(by_name), n=n, cutoff=cutoff)]
+    found = [by_name[m] for m in _most_alike(name.lower(), by_name, n, cutoff)]
     leaf = name.rsplit(".", 1)[-1].lower()
     by_leaf = {k.rsplit(".", 1)[-1]: k for k in by_name}
-    found += [by_name[by_leaf[m]] for m in difflib.get_close_matches(leaf, list(by_leaf), n=n, cutoff=cutoff)]
+    found += [by_name[by_leaf[m]] for m in _most_alike(leaf, by_leaf, n, cutoff)]
     return list(dict.fromkeys(found))[:n]
 
 
+def _most_alike(word: str, candidates: Iterable[str], n: int, cutoff: float) -> list[str]:
+    """difflib.get_close_matches, its equally close matches in alphabetical order (it puts them in reverse)."""
+    scored = [(difflib.SequenceMatcher(None, c, word).ratio(), c) for c in candidates]
+    return [c for _, c in sorted((x for x in scored if x[0] >= cutoff), key=lambda x: (-x[0], x[1]))[:n]]
+
+
 def did_you_mean(name: str, known: Iterable[str], n: int = 3, cutoff: float = 0.6) -> str:
-    """`; did you mean beta?` (or `beta or n_actors?`), or "" where nothing is close."""
+    """`; did you mean beta?` (or `beta or n_actors?`, `table1, table2 or table3?`), or "" where nothing is
+    close."""
     found = closest(name, known, n, cutoff)
-    return f"; did you mean {' or '.join(found)}?" if found else ""
+    return f"; did you mean {', '.join(found[:-1])} or {found[-1]}?" if len(found) > 1 else \
+        f"; did you mean {found[0]}?" if found else ""
 
 
 def number_ranges(numbers: Iterable[int]) -> str:
