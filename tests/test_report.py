@@ -241,7 +241,7 @@ def test_mechanism_numbers_hold_every_metric_the_figure_draws(tmp_path):
     root = tmp_path / "runs" / "mechanism"
     for seed in range(3):
         for beta, (cosine, dead, overlap) in {0.0: (0.3, 0.1, 0.5), 0.001: (0.0, 0.2, 0.05)}.items():
-            _run(root, "cal", beta, seed, -10.0, phi_cosine=cosine,
+            _run(root, "cal", beta, seed, -10.0 - seed, phi_cosine=cosine,
                  columns={"dead_frac": dead, "unit_overlap": overlap, "unit_overlap_l1": overlap})
     page = _page(root, tmp_path / "page")
     frame = __import__("pandas").read_csv(tmp_path / "page" / "mechanism.csv")
