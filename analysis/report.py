@@ -148,7 +148,8 @@ def _add_figures(report: Report, reps: int, seed: int) -> None:
 
 def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
     made, _, _ = curves.build_curves(runs, "return_mean", ["beta"], panel="algo", reps=reps, seed=seed)
-    fig = curves.curves_figure(made, "return_mean", reps, symlog=curves.spans_decades(made))
+    symlog = curves.spans_decades(made)
+    fig = curves.curves_figure(made, "return_mean", reps, symlog=symlog)
     fig.suptitle(f"{env_label(env)}: {fig.get_suptitle()}", fontsize=10)
     for ax in fig.axes:  # the panels are algorithms: named as the tables name them
         if ax.get_title().startswith("algo="):
@@ -163,10 +164,10 @@ def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
     windows = sorted({int(r.budget["final_window"]) for r in runs if r.budget and "final_window" in r.budget})
     window = (f" (the table's final return is the mean over the last {', '.join(f'{w:,}' for w in windows)} steps' "
               "evaluations)" if windows else "")
+    axis = (f"; the return axis is logarithmic beyond ±{curves.linear_threshold(made):g}, so the early returns, far "
+            "lower, do not flatten the rest" if symlog else "")
     reading = (f"Mean return at the last evaluation{window}: {'; '.join(ends)}. One panel per algorithm, one line "
-               "per beta; the band is the seeds' bootstrap interval of the mean"
-               + ("; the return axis is logarithmic beyond ±" + f"{curves.linear_threshold(made):g}, so the early "
-                  "returns, far lower, do not flatten the rest" if curves.spans_decades(made) else "") + ".")
+               f"per beta; the band is the seeds' bootstrap interval of the mean{axis}.")
     return Shown(f"curves_{env}", f"Learning curves, {env_label(env)}", fig, curves.curves_frame(made), reading)
 
 

@@ -41,8 +41,10 @@ def did_you_mean(name: str, known: Iterable[str], n: int = 3, cutoff: float = 0.
     """`; did you mean beta?` (or `beta or n_actors?`, `table1, table2 or table3?`), or "" where nothing is
     close."""
     found = closest(name, known, n, cutoff)
-    return f"; did you mean {', '.join(found[:-1])} or {found[-1]}?" if len(found) > 1 else \
-        f"; did you mean {found[0]}?" if found else ""
+    if not found:
+        return ""
+    listed = f"{', '.join(found[:-1])} or {found[-1]}" if len(found) > 1 else found[0]
+    return f"; did you mean {listed}?"
 
 
 def number_ranges(numbers: Iterable[int]) -> str:
