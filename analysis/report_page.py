@@ -82,10 +82,12 @@ def _summary(report: Report) -> str:
 
 
 def _ways(cells: list[ReportCell], bare: bool = False) -> str:
-    """How many of the compared cells lie above and below their base: " (1 higher, 2 lower)"."""
-    ways = Counter(c.comparison.direction for c in cells)
-    text = ", ".join(f"{n} {w}" for w, n in sorted(ways.items()))
-    return text if bare else f" ({text})" if cells else ""
+    """How many of the compared cells lie above and below their base: "1 higher, 2 lower", in parentheses after
+    a space unless `bare` ("" for no cell)."""
+    text = ", ".join(f"{n} {w}" for w, n in sorted(Counter(c.comparison.direction for c in cells).items()))
+    if bare or not cells:
+        return text
+    return f" ({text})"
 
 
 def _best_betas(cells: list[ReportCell], frame: pd.DataFrame) -> list[str]:
@@ -118,10 +120,9 @@ def _what_was_run(report: Report) -> str:
     statuses = Counter(r.status for r in runs)
     found = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items(), key=lambda item: item[0] != Status.COMPLETED))
     missing = sum(len(seeds) for _, _, seeds in report.not_started)
-    attempts = ", ".join(part for part in (
-        f"{plural(prov.resumed, 'run')} resumed from a checkpoint" if prov.resumed else "",
-        f"{plural(prov.restarted, 'run')} started again from step 0" if prov.restarted else "") if part)
-    attempts = attempts or "each in one attempt"
+    again = ([f"{plural(prov.resumed, 'run')} resumed from a checkpoint"] if prov.resumed else []) + \
+        ([f"{plural(prov.restarted, 'run')} started again from step 0"] if prov.restarted else [])
+    attempts = ", ".join(again) or "each in one attempt"
     lines.append(f"- **Runs**: {plural(len(runs), 'run directory', 'run directories')} read ({found}), {attempts}"
                  + (f"; {plural(missing, 'planned job')} not started" if missing else "")
                  + (f"; {len(report.runset.skipped)} unreadable or damaged" if report.runset.skipped else ""))
