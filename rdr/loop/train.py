@@ -103,7 +103,7 @@ class Trainer:
                 "env_state": env_state(self.env), "eval_env": checkpoint.env_rng_state(self.eval_env),
                 "progress": vars(p).copy(), "eval_rows": [list(r) for r in self.eval_rows],
                 "diversity_states": self.diversity_states, "obs": torch.as_tensor(self.obs),
-                "logs": {log.name: log.text.decode() for log in (self.run_dir.eval_log, self.run_dir.train_log)}}
+                "logs": {log.name: log.text.decode() for log in self.run_dir.logs}}
 
     def restore(self, state: dict, replay_manifest: dict) -> None:
         """Load a checkpoint that rdr.storage.checkpoint.verify passed (its copy of the logs is the lifecycle's to

@@ -60,12 +60,12 @@ def rewind(directory: RunDirectory, found: checkpoint.Verified | None, record: R
     if found is None:
         print(f"run directory: {directory.path}")
         directory.remove_checkpoint()
-        directory.eval_log.remove()
-        directory.train_log.remove()
+        for csv_log in directory.logs:
+            csv_log.remove()
         return
     checkpoint.set_aside_rejected(directory, found)
     logs = checkpoint.logs_of(found.state)
-    for csv_log in (directory.eval_log, directory.train_log):
+    for csv_log in directory.logs:
         if logs is None:
             csv_log.trim_after(found.step)
         else:

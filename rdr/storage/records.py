@@ -407,6 +407,8 @@ class RunDirectory:
         self.replay_path = self.path / REPLAY
         self.eval_log = CsvLog(self.path / EVAL)
         self.train_log = CsvLog(self.path / TRAIN)
+        self.logs = (self.eval_log, self.train_log)
+        """The CSV logs a run writes: what a checkpoint copies and a resume puts back."""
 
     def read_result(self) -> RunRecord | None:
         return read_record(self.result_path) if self.result_path.exists() else None
@@ -451,7 +453,7 @@ class RunDirectory:
     def repair_logs(self) -> None:
         """Put eval.csv and train.csv back to the rows this run logged where something changed them under it (a
         checkpoint or the completed record must vouch for what the run wrote), warning of each one put back."""
-        for csv_log in (self.eval_log, self.train_log):
+        for csv_log in self.logs:
             if csv_log.repair():
                 print(f"warning: {csv_log.path} was changed while the run ran; rewritten with the rows the run "
                       "logged", file=sys.stderr)
