@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from analysis.runs import Run
 from rdr.config.rates import reference_rate
-from rdr.storage.attempts import recorded
+from rdr.storage.attempts import recorded, threads_of
 from rdr.storage.records import RESULT, read_record
 from rdr.storage.run_record import Attempt, RunRecord
 
@@ -44,15 +44,6 @@ class Provenance:
     """The dry run's reference estimate for the steps the same attempts trained; None when one has no rate."""
 
 
-def _threads(record: RunRecord, attempt: Attempt) -> int:
-    """The threads an attempt ran with: the config's count where it names one (older records stored torch's
-    thread count before the config's was applied), else what the attempt recorded."""
-    configured = (record.config or {}).get("threads")
-    if isinstance(configured, int) and configured > 0:
-        return configured
-    return int(attempt.torch_threads or 1)
-
-
 def _machine(record: RunRecord, attempt: Attempt) -> str:
     host = attempt.hostname or record.hostname
     if host is None:
@@ -71,15 +62,15 @@ def provenance(runs: Sequence[Run]) -> Provenance:
         record = read_record(run.path / RESULT)
         commits[(record.git_commit, bool(record.git_dirty))] += 1
         versions[", ".join(f"{k} {v}" for k, v in sorted((record.versions or {}).items()))] += 1
-        later = recorded(record)[1:]
-        restarted += any(int(attempt.start_step or 0) == 0 for attempt in later)
-        resumed += bool(later) and all(int(attempt.start_step or 0) > 0 for attempt in later)
-        for attempt in recorded(record):
+        tries = recorded(record)
+        restarted += any(int(attempt.start_step or 0) == 0 for attempt in tries[1:])
+        resumed += len(tries) > 1 and all(int(attempt.start_step or 0) > 0 for attempt in tries[1:])
+        for attempt in tries:
             attempts += 1
             slurm += bool(attempt.slurm)
             machines[_machine(record, attempt)] += 1
-            seconds += float(attempt.wall_time_s or 0.0) * _threads(record, attempt)
-            rate = reference_rate(run.algo, run.n_actors, _threads(record, attempt))
+            seconds += float(attempt.wall_time_s or 0.0) * threads_of(record, attempt)
+            rate = reference_rate(run.algo, run.n_actors, threads_of(record, attempt))
             trained = int(attempt.steps or 0) - int(attempt.start_step or 0)
             estimate = None if rate is None or estimate is None else \
                 estimate + trained / rate.steps_per_s / 3600 * rate.threads
@@ -89,6 +80,12 @@ def provenance(runs: Sequence[Run]) -> Provenance:
 def paper_share(steps: int) -> str:
     """A budget as a percentage of the paper's, to the digits that matter: 1%, 0.1%, 20%."""
     return f"{100 * steps / PAPER_STEPS:.3g}%"
+
+
+def final_windows(runs: Sequence[Run]) -> str:
+    """The final windows the runs' budgets average their final return over, as text: "2,000" ("" if none says)."""
+    windows = sorted({int(r.budget["final_window"]) for r in runs if r.budget and "final_window" in r.budget})
+    return ", ".join(f"{w:,}" for w in windows)
 
 
 def budget_line(budget: dict) -> str:

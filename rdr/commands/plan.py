@@ -25,7 +25,7 @@ from rdr.config.schema import Config, actor_count, cpu_count
 from rdr.messages.wording import plural
 from rdr.run.rerun import skip_reason
 from rdr.setup.validation import resolve_device, task_config
-from rdr.storage import checkpoint, migrate
+from rdr.storage import attempts, checkpoint, migrate
 from rdr.storage.records import RESULT, RunDirectory, read_record, run_dirs_under
 from rdr.storage.run_record import RunRecord, Status
 
@@ -143,14 +143,6 @@ def measured_rates(run_root: Path) -> dict[tuple[str, str, int, int], Rate]:
             for key, runs in found.items()}
 
 
-def recorded_threads(result: RunRecord, recorded: int | None) -> int:
-    """The torch threads a run's attempt ran with: its stored config's `threads` where that is set, else the
-    `torch_threads` it recorded. Records written before the run applied `threads` ahead of recording it hold torch's
-    default there (a threads=1 run on two cores says 2), so where the two differ the config is right."""
-    configured = (result.config or {}).get("threads")
-    return int(configured or recorded or 1)
-
-
 def rates_by_threads(result: RunRecord) -> dict[int, float]:
     """{torch threads: env steps/s} of one completed run: per thread count, the steps its attempts ran over
     their wall time (a record written before attempts were kept: its one attempt, rdr.storage.run_record.migrated)."""
@@ -159,7 +151,7 @@ def rates_by_threads(result: RunRecord) -> dict[int, float]:
     for a in result.attempts or ():
         if not a.wall_time_s:
             continue
-        threads = recorded_threads(result, a.torch_threads)
+        threads = attempts.threads_of(result, a)
         steps[threads] = steps.get(threads, 0) + a.steps - (a.start_step or 0)
         walls[threads] = walls.get(threads, 0) + a.wall_time_s
     return {t: steps[t] / walls[t] for t in steps if steps[t] > 0}

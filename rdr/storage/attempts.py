@@ -22,6 +22,16 @@ from rdr.storage.run_record import ATTEMPT_PROVENANCE, Attempt, RunRecord, Statu
 LOST = "lost"  # an attempt's status only, never a run's: it ended without recording how (SIGKILL, OOM, a node)
 
 
+def threads_of(record: RunRecord, attempt: Attempt) -> int:
+    """The torch threads an attempt ran with: its record's config's `threads` where that is set, else the
+    `torch_threads` it recorded. Records written before the run applied `threads` ahead of recording it hold torch's
+    default there (a threads=1 run on two cores says 2), so where the two differ the config is right."""
+    configured = (record.config or {}).get("threads")
+    if isinstance(configured, int) and configured > 0:
+        return configured
+    return int(attempt.torch_threads or 1)
+
+
 def recorded(stored: RunRecord | None) -> list[Attempt]:
     """Copies of the attempts a stored result.json holds (an older record's: rdr.storage.run_record.migrated), the
     last one closed."""
