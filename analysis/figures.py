@@ -52,7 +52,7 @@ def _legend_or_empty(ax: Axes) -> None:
 
 def spread(runs: Sequence[Run]) -> str:
     """What a curve's band is, as the title says it: the std over seeds only where a curve has more than one."""
-    seeds = Counter(r.key for r in runs if r.status == "completed").values()
+    seeds = Counter(r.key for r in runs if r.status == Status.COMPLETED).values()
     if not seeds or max(seeds) < 2:
         return "one seed per curve (no spread to show)"
     fewest, most = min(seeds), max(seeds)

@@ -16,13 +16,13 @@ import shutil
 import sys
 from pathlib import Path
 
+from analysis.sweep_plan import PLAN_FILE
 from rdr.storage.digests import completed_run_problems
 from rdr.storage.records import RESULT, RunRecordUnreadable, read_record, run_dirs_under
 from rdr.storage.run_record import RunRecord, Status
 
 PUBLISHED = ("result.json", "eval.csv", "train.csv")
 PUBLISHED_DIRS = ("trajectories", ".hydra")
-PLAN = "multirun.yaml"
 
 
 class PublishError(Exception):
@@ -55,12 +55,12 @@ def _copy(source: Path, target: Path) -> bool:
 def publish(sweep: Path, dest: Path) -> int:
     """Publish ``sweep``'s completed runs under ``dest``; returns the number of files copied."""
     copied = 0
-    if (sweep / PLAN).is_file():
-        target = dest / PLAN
-        if target.exists() and not filecmp.cmp(sweep / PLAN, target, shallow=False):
-            shutil.copy2(sweep / PLAN, target)  # the plan of the newest launch; it names no result
+    if (sweep / PLAN_FILE).is_file():
+        target = dest / PLAN_FILE
+        if target.exists() and not filecmp.cmp(sweep / PLAN_FILE, target, shallow=False):
+            shutil.copy2(sweep / PLAN_FILE, target)  # the plan of the newest launch; it names no result
         else:
-            _copy(sweep / PLAN, target)
+            _copy(sweep / PLAN_FILE, target)
     for run_dir in run_dirs_under([sweep]):
         try:
             record = read_record(run_dir / RESULT)

@@ -21,7 +21,7 @@ from analysis import aggregate, aggregate_figures, curves, figures, scores
 from analysis.cells import MixedCellError, label_value
 from analysis.grids import RDR_BETA, GridMismatchError, algo_label, env_label
 from analysis.layout import fit_text
-from analysis.provenance import Provenance, provenance
+from analysis.provenance import Provenance, final_windows, provenance
 from analysis.report_cells import ReportCell, build_cells, method_name
 from analysis.runs import Run, RunSet
 from analysis.sweep_plan import LAUNCH, JobKey, SweepPlan, plan_of, read_plans, run_overrides
@@ -161,9 +161,8 @@ def _curves(env: str, runs: list[Run], reps: int, seed: int) -> Shown:
         others = "; ".join(f"{c.label}: {c.mean[-1]:.4g}" for c in ranked[1:])
         ends.append(f"{name} ends at {ranked[0].mean[-1]:.4g}" if len(ranked) == 1 else
                     f"{name} ends highest at {ranked[0].label} ({ranked[0].mean[-1]:.4g}; {others})")
-    windows = sorted({int(r.budget["final_window"]) for r in runs if r.budget and "final_window" in r.budget})
-    window = (f" (the table's final return is the mean over the last {', '.join(f'{w:,}' for w in windows)} steps' "
-              "evaluations)" if windows else "")
+    windows = final_windows(runs)
+    window = f" (the table's final return is the mean over the last {windows} steps' evaluations)" if windows else ""
     axis = (f"; the return axis is logarithmic beyond ±{curves.linear_threshold(made):g}, so the early returns, far "
             "lower, do not flatten the rest" if symlog else "")
     reading = (f"Mean return at the last evaluation{window}: {'; '.join(ends)}. One panel per algorithm, one line "

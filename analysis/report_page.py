@@ -16,7 +16,7 @@ import pandas as pd
 from analysis.cells import label_value
 from analysis.grids import algo_label, env_label
 from analysis.paper import published_frame
-from analysis.provenance import PAPER_STEPS, PAPER_WINDOW, budget_line, paper_share
+from analysis.provenance import PAPER_STEPS, PAPER_WINDOW, budget_line, final_windows, paper_share
 from analysis.report import Report, skipped_path
 from analysis.report_cells import MIN_SEEDS, ROMAN, ReportCell, significant
 from analysis.rescoring import POLICIES, UNSCORED
@@ -182,10 +182,9 @@ def _budget_note(cells: list[ReportCell]) -> str:
     if steps == [PAPER_STEPS] or not any(c.paper for c in cells):
         return "the published mean ± std"
     ours = ", ".join(f"{s:,}" for s in steps)
-    windows = sorted({int(r.budget["final_window"]) for c in cells for r in c.runs
-                      if r.budget and "final_window" in r.budget})
-    window = (f"; our final return averages the evaluations of the last {', '.join(f'{w:,}' for w in windows)} "
-              f"steps, the paper's those of the last {PAPER_WINDOW:,}" if windows else "")
+    windows = final_windows([r for c in cells for r in c.runs])
+    window = (f"; our final return averages the evaluations of the last {windows} steps, the paper's those of the "
+              f"last {PAPER_WINDOW:,}" if windows else "")
     return (f"the published mean ± std after {PAPER_STEPS:,} steps, {PAPER_STEPS / max(steps):g}x this budget "
             f"({ours}){window}")
 
